@@ -1,0 +1,184 @@
+"""Session time and per-stream clock models.
+
+Host time is ``time.monotonic_ns()`` taken when a sample's bytes arrive; the session anchors it
+to UTC once, at start (:class:`SessionClock`). Every stream gets a :class:`ClockModel`:
+
+    host = offset + (1 + skew) * device + delay,   delay >= 0
+
+fitted online to the *lower envelope* of (device, host) points, the samples that arrived
+with the least delay, rather than by least squares, which would absorb the mean transport
+delay and be pulled by bursts. The fit is the line under every point that is closest to them
+on average: the supporting line of their lower convex hull at the mean device time (the
+linear-programming estimator of Moon, Skelly and Towsley). A constant minimum latency
+remains and cannot be seen from timestamps alone.
+
+The model is split into segments where the device clock goes backwards, where the relation
+jumps by more than ``reset_threshold_s``, or after a silence longer than ``gap_s`` (a
+reconnect); processing refits over the whole session.
+"""
+
+from __future__ import annotations
+
+import bisect
+import time
+from dataclasses import dataclass
+
+__all__ = ["ClockEstimate", "ClockModel", "SessionClock"]
+
+
+class SessionClock:
+    """The session's time base: host monotonic ns anchored once to UTC.
+
+    ``to_session(host_ns)`` gives ns since the Unix epoch on the host's monotonic clock, so
+    the session's times never jump when NTP steps the wall clock.
+    """
+
+    def __init__(self) -> None:
+        mono1 = time.monotonic_ns()
+        utc = time.time_ns()
+        mono2 = time.monotonic_ns()
+        self.monotonic_anchor_ns = (mono1 + mono2) // 2
+        self.utc_anchor_ns = utc
+        self.offset_ns = utc - self.monotonic_anchor_ns
+
+    def to_session(self, host_ns: int) -> int:
+        """Session time (UTC ns) of a host monotonic time."""
+        return host_ns + self.offset_ns
+
+    def now(self) -> int:
+        """Session time now."""
+        return time.monotonic_ns() + self.offset_ns
+
+
+@dataclass(frozen=True)
+class ClockEstimate:
+    """The current fit of one stream's clock.
+
+    Attributes
+    ----------
+    offset_ns
+        Host time (monotonic ns) at device time ``device_ref_ns``.
+    skew_ppm
+        Rate error of the device clock against the host's, in parts per million
+        (positive: the device clock runs slow, host time passes faster).
+    device_ref_ns
+        Device time the offset refers to (the segment's first).
+    points
+        Samples in the current segment.
+    hull_points
+        Vertices of the lower hull (the minimum-delay samples).
+    segment
+        Segment number (0 first; increases at resets and gaps).
+    last_delay_ns
+        Delay of the latest sample above the fitted line (transport and buffering), ns.
+    """
+
+    offset_ns: int
+    skew_ppm: float
+    device_ref_ns: int
+    points: int
+    hull_points: int
+    segment: int
+    last_delay_ns: int
+
+
+class ClockModel:
+    """Online lower-envelope estimate of offset and drift for one stream.
+
+    Parameters
+    ----------
+    reset_threshold_s
+        A sample whose host time departs from the fit by more than this (either way)
+        starts a new segment (a clock reset).
+    gap_s
+        Host silence after which a new segment starts (a reconnect).
+    """
+
+    def __init__(self, reset_threshold_s: float = 1.0, gap_s: float = 5.0) -> None:
+        self.reset_threshold_ns = reset_threshold_s * 1e9
+        self.gap_ns = gap_s * 1e9
+        self.segment = -1
+        self._start_segment()
+
+    def _start_segment(self) -> None:
+        self.segment += 1
+        self._x0: int | None = None
+        self._y0 = 0
+        self._hx: list[float] = []  # lower hull, x (device ns from x0) increasing
+        self._hy: list[float] = []
+        self._n = 0
+        self._sum_x = 0.0
+        self._last_x = float("-inf")
+        self._last_y = 0.0
+        self._fit: tuple[float, float] = (0.0, 1.0)  # (a, b): y = a + b x
+        self._dirty = False
+        self._last_delay = 0.0
+
+    def add(self, device_ns: int, host_ns: int) -> None:
+        """Add one (device time, host arrival time) pair, in ns."""
+        if self._x0 is None:
+            self._x0, self._y0 = device_ns, host_ns
+        x = float(device_ns - self._x0)
+        y = float(host_ns - self._y0)
+        if self._n:
+            predicted = self._predict(x)
+            if (x < self._last_x or abs(y - predicted) > self.reset_threshold_ns
+                    or y - self._last_y > self.gap_ns):
+                self._start_segment()
+                self.add(device_ns, host_ns)
+                return
+        hx, hy = self._hx, self._hy
+        while len(hx) >= 2 and (
+            (hx[-1] - hx[-2]) * (y - hy[-2]) - (hy[-1] - hy[-2]) * (x - hx[-2]) <= 0
+        ):
+            hx.pop()
+            hy.pop()
+        if hx and x == hx[-1]:
+            if y < hy[-1]:
+                hy[-1] = y
+        else:
+            hx.append(x)
+            hy.append(y)
+        self._n += 1
+        self._sum_x += x
+        self._last_x, self._last_y = x, y
+        self._dirty = True
+        self._last_delay = max(0.0, y - self._predict(x))
+
+    def _refit(self) -> None:
+        hx, hy = self._hx, self._hy
+        if len(hx) == 1:
+            self._fit = (hy[0] - hx[0], 1.0)
+        elif hx:
+            mean_x = self._sum_x / self._n
+            i = min(max(bisect.bisect_right(hx, mean_x), 1), len(hx) - 1)
+            b = (hy[i] - hy[i - 1]) / (hx[i] - hx[i - 1])
+            self._fit = (hy[i - 1] - b * hx[i - 1], b)
+        self._dirty = False
+
+    def _predict(self, x: float) -> float:
+        if self._dirty:
+            self._refit()
+        a, b = self._fit
+        return a + b * x
+
+    def to_host(self, device_ns: int) -> int:
+        """Estimated host monotonic time (ns) at which a sample of device time was taken."""
+        if self._x0 is None:
+            return device_ns
+        return self._y0 + round(self._predict(float(device_ns - self._x0)))
+
+    def estimate(self) -> ClockEstimate:
+        """The current fit."""
+        if self._dirty:
+            self._refit()
+        a, b = self._fit
+        return ClockEstimate(
+            offset_ns=self._y0 + round(a),
+            skew_ppm=(b - 1.0) * 1e6,
+            device_ref_ns=self._x0 or 0,
+            points=self._n,
+            hull_points=len(self._hx),
+            segment=self.segment,
+            last_delay_ns=round(self._last_delay),
+        )

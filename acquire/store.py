@@ -1,0 +1,234 @@
+"""The session store: one MCAP file per session, written through ``mcap.writer.Writer``.
+
+Conventions (see the README's MCAP layout):
+
+- topics ``/<device>/<stream>``, plus ``/session/events``, ``/session/log`` and
+  ``/clock/<device>``;
+- ``log_time`` = host arrival on session time, ``publish_time`` = device time, the MCAP
+  ``sequence`` = the device's sequence number (gaps are drops);
+- every channel has a real schema (Foxglove protobuf or JSON Schema) and metadata with the
+  device, plugin, nominal rate, units and frame;
+- zstd chunks, closed and flushed at least every ``flush_interval_s`` so that a killed
+  process loses at most that much.
+
+:class:`SessionWriter` registers a topic's schema and channel on first use, refuses a change
+of type on a topic, never closes a stream it did not open, and finishes idempotently.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any, Self
+
+from mcap.writer import CompressionType, Writer
+
+from devices.base import StreamSpec
+from devices.schemas import Schema
+
+log = logging.getLogger(__name__)
+
+__all__ = ["PROFILE", "SessionWriter", "StoreError"]
+
+#: MCAP profile written in the header.
+PROFILE = ""  # Foxglove's readers expect the empty profile for protobuf/json channels
+LIBRARY = "touchrig"
+
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}
+
+
+class StoreError(OSError):
+    """Writing the session file failed (a full disk, a removed folder)."""
+
+
+class SessionWriter:
+    """A thin, topic-keyed writer of one session file.
+
+    Parameters
+    ----------
+    path_or_stream
+        A path to create, or an open binary stream (which is never closed here).
+    chunk_size_bytes
+        Target chunk size, in bytes.
+    compression
+        ``zstd``, ``lz4`` or ``none``.
+    flush_interval_s
+        Longest time between flushes, in s.
+    library
+        Written in the MCAP header (software and version).
+    """
+
+    def __init__(
+        self,
+        path_or_stream: str | Path | IO[bytes],
+        *,
+        chunk_size_bytes: int = 4 * 1024 * 1024,
+        compression: str = "zstd",
+        flush_interval_s: float = 1.0,
+        library: str = LIBRARY,
+    ) -> None:
+        if isinstance(path_or_stream, str | Path):
+            self.path: Path | None = Path(path_or_stream)
+            self._stream: IO[bytes] = open(self.path, "xb")  # noqa: SIM115 - closed in finish
+            self._owns_stream = True
+        else:
+            self.path = None
+            self._stream = path_or_stream
+            self._owns_stream = False
+        self._writer = Writer(self._stream, chunk_size=chunk_size_bytes,
+                              compression=_COMPRESSION[compression])
+        self._writer.start(profile=PROFILE, library=library)
+        self._schemas: dict[tuple[str, str, bytes], int] = {}
+        self._channels: dict[str, int] = {}
+        self._channel_schema: dict[str, Schema] = {}
+        self._flush_interval_ns = int(flush_interval_s * 1e9)
+        self._last_flush = time.monotonic_ns()
+        self.messages_written = 0
+        self.bytes_written = 0
+        self.finished = False
+        self.failed: BaseException | None = None
+
+    # -- registration ------------------------------------------------------------------
+
+    def add_channel(self, topic: str, schema: Schema,
+                    metadata: Mapping[str, str] | None = None) -> int:
+        """Register ``topic`` with ``schema`` (once); return its channel id.
+
+        Raises
+        ------
+        ValueError
+            When the topic was registered with a different schema.
+        """
+        if topic in self._channels:
+            if self._channel_schema[topic].key() != schema.key():
+                raise ValueError(
+                    f"topic {topic} already has schema {self._channel_schema[topic].name}; "
+                    f"refusing {schema.name}"
+                )
+            return self._channels[topic]
+        key = schema.key()
+        schema_id = self._schemas.get(key)
+        if schema_id is None:
+            schema_id = self._guard(self._writer.register_schema, schema.name,
+                                    schema.encoding, schema.data)
+            self._schemas[key] = schema_id
+        channel_id: int = self._guard(self._writer.register_channel, topic,
+                                      schema.message_encoding, schema_id,
+                                      dict(metadata or {}))
+        self._channels[topic] = channel_id
+        self._channel_schema[topic] = schema
+        return channel_id
+
+    def add_stream(self, device: str, plugin: str, spec: StreamSpec) -> int:
+        """Register a device stream as ``/<device>/<stream>`` with its description."""
+        meta = {
+            "device": device,
+            "plugin": plugin,
+            "stream": spec.name,
+            "nominal_rate_hz": "" if spec.rate_hz is None else repr(float(spec.rate_hz)),
+            "units": json.dumps(dict(spec.units), sort_keys=True),
+            "frame_id": spec.frame_id,
+            "description": spec.description,
+        }
+        return self.add_channel(f"/{device}/{spec.name}", spec.schema, meta)
+
+    def channel_id(self, topic: str) -> int:
+        """The id of a registered topic."""
+        return self._channels[topic]
+
+    def schema_of(self, topic: str) -> Schema:
+        """The schema registered for a topic."""
+        return self._channel_schema[topic]
+
+    # -- writing -----------------------------------------------------------------------
+
+    def write(self, channel_id: int, data: bytes, *, log_time_ns: int, publish_time_ns: int,
+              sequence: int = 0) -> None:
+        """Write one encoded message; flushes when the flush interval has passed."""
+        self._guard(self._writer.add_message, channel_id, log_time_ns, data,
+                    max(0, publish_time_ns), sequence & 0xFFFFFFFF)
+        self.messages_written += 1
+        self.bytes_written += len(data)
+        now = time.monotonic_ns()
+        if now - self._last_flush >= self._flush_interval_ns:
+            self.flush()
+
+    def write_topic(self, topic: str, payload: Any, *, log_time_ns: int,
+                    publish_time_ns: int | None = None, timestamp_ns: int | None = None,
+                    sequence: int = 0, frame_id: str = "") -> None:
+        """Encode ``payload`` with the topic's schema and write it."""
+        schema = self._channel_schema[topic]
+        data = schema.encode(payload, log_time_ns if timestamp_ns is None else timestamp_ns,
+                             frame_id)
+        self.write(self._channels[topic], data, log_time_ns=log_time_ns,
+                   publish_time_ns=log_time_ns if publish_time_ns is None else publish_time_ns,
+                   sequence=sequence)
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Write a metadata record (string to string)."""
+        self._guard(self._writer.add_metadata, name, {k: str(v) for k, v in data.items()})
+
+    def add_attachment(self, name: str, data: bytes, *, media_type: str,
+                       log_time_ns: int) -> None:
+        """Attach a file (the rig YAML, a calibration file)."""
+        self._guard(self._writer.add_attachment, log_time_ns, log_time_ns, name, media_type,
+                    data)
+
+    def flush(self) -> None:
+        """Close the chunk in progress and push everything to the operating system."""
+        self._guard(self._writer.flush)
+        self._last_flush = time.monotonic_ns()
+
+    def maybe_flush(self) -> None:
+        """Flush if the flush interval has passed (call when idle)."""
+        if time.monotonic_ns() - self._last_flush >= self._flush_interval_ns:
+            self.flush()
+
+    def _guard(self, fn: Any, *args: Any) -> Any:
+        if self.failed is not None:
+            raise StoreError(f"the session file stopped accepting data: {self.failed}")
+        try:
+            return fn(*args)
+        except OSError as err:
+            self.failed = err
+            where = self.path or "the output stream"
+            raise StoreError(err.errno, f"writing {where} failed: {err.strerror or err}") \
+                from err
+
+    # -- finishing ---------------------------------------------------------------------
+
+    def finish(self) -> None:
+        """Write the summary and footer; close the file if this writer opened it.
+
+        Idempotent. After a write failure the file is closed as it is (readable up to the last
+        flush with ``touchrig recover``) and the error is raised again.
+        """
+        if self.finished:
+            return
+        self.finished = True
+        try:
+            if self.failed is None:
+                try:
+                    self._writer.finish()
+                except OSError as err:
+                    self.failed = err
+                    raise StoreError(err.errno, f"finishing {self.path} failed: "
+                                     f"{err.strerror or err}") from err
+        finally:
+            if self._owns_stream:
+                try:
+                    self._stream.close()
+                except OSError as err:
+                    log.error("closing %s failed: %s", self.path, err)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.finish()

@@ -1,0 +1,1 @@
+"""touchrig processing: reads session files only (never a driver or the session runner)."""
