@@ -1,0 +1,362 @@
+"""The ``touchrig`` command line.
+
+Commands: ``devices``, ``check``, ``record``, ``info``, ``recover``, ``demo``. Exit codes: 0
+success; 1 the session was recorded but a device failed; 2 bad input (invalid rig, unwritable
+folder, unknown file); 3 the session file could not be written (disk full); 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import logging
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from acquire import __version__
+
+log = logging.getLogger("touchrig")
+
+__all__ = ["main"]
+
+REPO_RIGS = Path(__file__).resolve().parent.parent / "rigs"
+
+
+def _err(msg: str) -> None:
+    print(f"touchrig: {msg}", file=sys.stderr)
+
+
+# -- devices --------------------------------------------------------------------------------
+
+
+def _attached() -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[str]]:
+    """Serial ports and USB devices attached, with problems met while listing."""
+    problems: list[str] = []
+    ports: list[dict[str, Any]] = []
+    try:
+        from serial.tools import list_ports
+
+        for p in list_ports.comports():
+            ports.append({"port": p.device, "description": p.description,
+                          "vid": p.vid, "pid": p.pid, "serial_number": p.serial_number})
+    except Exception as err:
+        problems.append(f"serial ports could not be listed: {err}")
+    found: list[dict[str, Any]] = []
+    try:
+        import libusb_package
+        import usb.core
+
+        for d in usb.core.find(find_all=True, backend=libusb_package.get_libusb1_backend()):
+            found.append({"vid": d.idVendor, "pid": d.idProduct,
+                        "bus": d.bus, "address": d.address})
+    except Exception as err:
+        problems.append(f"USB devices could not be listed: {err}")
+    return ports, found, problems
+
+
+def cmd_devices(args: argparse.Namespace) -> int:
+    from devices.registry import iter_plugins
+
+    plugins = iter_plugins()
+    ports, usb, problems = _attached()
+    known = {(vid, pid): (p.name, label) for p in plugins for vid, pid, label in p.usb_ids}
+    for item in (*ports, *usb):
+        match = known.get((item.get("vid"), item.get("pid")))
+        item["matches"] = f"{match[0]} ({match[1]})" if match else None
+    if args.json:
+        print(json.dumps({
+            "plugins": [{"name": p.name, "target": p.target, "origin": p.origin,
+                         "available": p.available, "reason": p.reason,
+                         "emulator": p.has_emulator} for p in plugins],
+            "serial_ports": ports, "usb_devices": usb, "problems": problems,
+        }, indent=2))
+        return 0
+    print("Plugins:")
+    for p in plugins:
+        mark = "yes" if p.available else "NO "
+        emu = " emulator: sim://" + p.name if p.has_emulator else ""
+        print(f"  {p.name:<14} runs here: {mark}  {p.reason}{emu}  [{p.origin}]")
+    print("Serial ports:" if ports else "Serial ports: none found")
+    for item in ports:
+        vid = f" {item['vid']:04x}:{item['pid']:04x}" if item.get("vid") is not None else ""
+        print(f"  {item['port']}{vid} {item['description']}"
+              + (f"  -> {item['matches']}" if item["matches"] else ""))
+    print("USB devices:" if usb else "USB devices: none found")
+    for item in usb:
+        print(f"  {item['vid']:04x}:{item['pid']:04x} bus {item['bus']} address "
+              f"{item['address']}" + (f"  -> {item['matches']}" if item["matches"] else ""))
+    for msg in problems:
+        print(f"  note: {msg}")
+    return 0
+
+
+# -- check ----------------------------------------------------------------------------------
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from acquire.config import RigError, load_rig
+    from acquire.protocol import plan_trials
+
+    try:
+        rig = load_rig(args.rig)
+    except RigError as err:
+        for issue in err.issues:
+            print(str(issue), file=sys.stderr)
+        _err(f"{args.rig} is invalid ({len(err.issues)} problem"
+             f"{'s' if len(err.issues) != 1 else ''}); nothing was started")
+        return 2
+    cfg = rig.config
+    print(f"{args.rig}: rig '{cfg.name}' is valid")
+    print("Devices (started in this order):")
+    for d in cfg.devices:
+        print(f"  {d.name:<10} {d.plugin:<14} {d.url or '(plugin default)'}")
+    trials = plan_trials(cfg.protocol)
+    total = sum(t.duration_s or 0 for t in trials)
+    paced = sum(1 for t in trials if t.duration_s is None)
+    print(f"Trial plan: {len(trials)} trials, {total:g} s timed"
+          + (f" + {paced} operator-paced" if paced else ""))
+    for t in trials:
+        length = f"{t.duration_s:g} s" if t.duration_s is not None else "operator-paced"
+        print(f"  {t.index:3d}. {t.label}: trial {t.repeat} of {t.repeats} ({length})")
+    for v in cfg.validation:
+        print(f"Validation: {v.name}: {v.measured} against {v.reference}"
+              + (f" ({v.quantity})" if v.quantity else ""))
+    return 0
+
+
+# -- record ---------------------------------------------------------------------------------
+
+
+class TerminalOperator:
+    """Cues on standard error, answers from standard input."""
+
+    def __init__(self, display: Any = None) -> None:
+        self.display = display
+
+    def say(self, text: str) -> None:
+        if self.display is not None and self.display.tty:
+            self.display.pause()
+        print(text, file=sys.stderr, flush=True)
+
+    def ask(self, text: str) -> str | None:
+        if self.display is not None:
+            self.display.pause()
+        print(text, file=sys.stderr, flush=True, end=" " if text.endswith(":") else "\n> ")
+        line = sys.stdin.readline()
+        return None if line == "" else line.rstrip("\n")
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def record(rig_path: str | Path, *, out: str | None, duration_s: float | None, auto: bool,
+           status_stream: Any = None) -> tuple[int, Path | None]:
+    """Record a rig; returns (exit code, session path)."""
+    from acquire.config import RigError, load_rig
+    from acquire.live import StatusDisplay
+    from acquire.session import Session, SessionError
+
+    try:
+        rig = load_rig(rig_path)
+    except RigError as err:
+        for issue in err.issues:
+            print(str(issue), file=sys.stderr)
+        _err(f"{rig_path} is invalid; nothing was started (run `touchrig check {rig_path}`)")
+        return 2, None
+    display = StatusDisplay(status_stream, interval_s=rig.config.session.status_interval_s)
+    operator = TerminalOperator(display)
+    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        session = Session(rig, out_dir=out, duration_s=duration_s, auto=auto,
+                          operator=operator)
+        print(f"recording {rig.config.name} to {session.path}", file=sys.stderr, flush=True)
+        result = session.run(on_tick=display.tick)
+    except SessionError as err:
+        display.close()
+        _err(str(err))
+        if err.path is not None and err.path.exists():
+            _err(f"what was recorded is in {err.path}")
+            print(err.path)
+        return err.exit_code, err.path
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    display.close()
+    from acquire.live import status_lines
+
+    for line in status_lines(session.elapsed_s(), result.statuses):
+        print(line, file=sys.stderr)
+    print(f"stopped: {result.stopped_by}", file=sys.stderr)
+    for failure in result.failures:
+        _err(f"device failure: {failure}")
+    print(result.path, flush=True)
+    if result.stopped_by.startswith("interrupted"):
+        return 130, result.path
+    return result.exit_code, result.path
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    code, _ = record(args.rig, out=args.out, duration_s=args.duration, auto=args.auto)
+    return code
+
+
+# -- info / recover -------------------------------------------------------------------------
+
+
+def _fmt_time(ns: int | None) -> str:
+    if ns is None:
+        return "-"
+    return dt.datetime.fromtimestamp(ns / 1e9, dt.UTC).isoformat(timespec="milliseconds")
+
+
+def print_info(path: str | Path, as_json: bool) -> int:
+    """Print a session's summary; 0, or 2 when the file cannot be read at all."""
+    from processing.load import scan
+
+    p = Path(path)
+    if not p.is_file():
+        _err(f"{p}: no such session file")
+        return 2
+    try:
+        s = scan(p)
+    except Exception as err:
+        _err(f"{p} is not a readable MCAP session file: {err}")
+        return 2
+    if as_json:
+        print(json.dumps(s.as_dict(), indent=2))
+        return 0
+    state = "finalized" if s.finalized else "NOT FINALIZED"
+    print(f"session  {p}  ({state}; written by {s.library or 'unknown'})")
+    if not s.finalized:
+        print(f"  reading stopped near byte {s.truncated_at}: {s.error or 'no footer'}; "
+              f"everything before it is shown. `touchrig recover {p}` writes a finalized copy.")
+    print(f"duration {s.duration_s:.3f} s   from {_fmt_time(s.start_ns)} to "
+          f"{_fmt_time(s.end_ns)}")
+    print(f"  {'topic':<28} {'schema':<26} {'count':>8} {'rate Hz':>9} {'nominal':>8}"
+          f" {'dropped':>8}")
+    for st in s.streams:
+        nominal = f"{st.nominal_rate_hz:g}" if st.nominal_rate_hz else "-"
+        print(f"  {st.topic:<28} {st.schema:<26} {st.count:>8} {st.rate_hz:>9.2f} "
+              f"{nominal:>8} {st.dropped:>8}")
+    print(f"events ({len(s.events)}):")
+    t0 = s.start_ns or 0
+    for e in s.events:
+        extra = " ".join(f"{k}={v}" for k, v in e.items()
+                         if k not in {"time_ns", "start_ns", "end_ns", "kind"})
+        print(f"  {(e['time_ns'] - t0) / 1e9:+9.3f} s  {e['kind']:<20} {extra}")
+    print("metadata: " + ", ".join(s.metadata) if s.metadata else "metadata: none")
+    if s.attachments:
+        print("attachments: " + ", ".join(s.attachments))
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    return print_info(args.session, args.json)
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from processing.load import recover
+
+    src = Path(args.session)
+    if not src.is_file():
+        _err(f"{src}: no such file")
+        return 2
+    dst = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
+    try:
+        rep = recover(src, dst)
+    except FileExistsError:
+        _err(f"{dst} exists; give another --out (nothing is overwritten)")
+        return 2
+    except Exception as err:
+        _err(f"{src} could not be read as MCAP: {err}")
+        return 2
+    how = "was finalized" if rep.was_finalized else f"broke near byte {rep.truncated_at}"
+    print(f"{src} {how}; kept {rep.messages} messages up to {_fmt_time(rep.last_log_ns)}",
+          file=sys.stderr)
+    print(dst)
+    return 0
+
+
+# -- demo -----------------------------------------------------------------------------------
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    rig = REPO_RIGS / "sim-signal.yaml"
+    if not rig.is_file():
+        _err(f"the demo rig {rig} is missing; run the demo from a touchrig checkout")
+        return 2
+    code, path = record(rig, out=args.out, duration_s=args.duration, auto=True)
+    if path is None or not path.exists():
+        return code or 1
+    print_info(path, as_json=False)
+    print(path)
+    return code
+
+
+# -- main -----------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="touchrig",
+        description="Record multi-instrument touch experiments into one MCAP file per session.")
+    ap.add_argument("--version", action="version", version=f"touchrig {__version__}")
+    ap.add_argument("-v", "--verbose", action="count", default=0,
+                    help="more log output (-vv for debug)")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("devices", help="installed plugins and attached instruments")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_devices)
+
+    p = sub.add_parser("check", help="validate a rig and print its trial plan")
+    p.add_argument("rig", help="rig YAML file")
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("record", help="record a session of a rig")
+    p.add_argument("rig", help="rig YAML file")
+    p.add_argument("--out", help="output folder (overrides session.output)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--auto", action="store_true",
+                   help="run trials timed and unattended (simulated rigs, tests)")
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("info", help="summarise a session file")
+    p.add_argument("session", help="session .mcap file")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("recover", help="rewrite an unfinalized session into a finalized one")
+    p.add_argument("session", help="broken .mcap file")
+    p.add_argument("--out", help="output file (default: NAME.recovered.mcap)")
+    p.set_defaults(func=cmd_recover)
+
+    p = sub.add_parser("demo", help="record a short simulated session and describe it")
+    p.add_argument("--out", default="sessions", help="output folder (default: sessions)")
+    p.add_argument("--duration", type=float, default=6.0, help="seconds (default 6)")
+    p.set_defaults(func=cmd_demo)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``touchrig`` console script."""
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "command", None):
+        ap.print_help()
+        return 2
+    try:
+        code: int = args.func(args)
+    except KeyboardInterrupt:
+        _err("interrupted")
+        return 130
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
