@@ -17,7 +17,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 log = logging.getLogger(__name__)
 
@@ -72,18 +79,19 @@ class SessionConfig(_Strict):
     #: Period of the live status lines on a pipe, in s.
     status_interval_s: float = Field(2.0, gt=0, le=600)
 
-    @model_validator(mode="after")
-    def _template(self) -> SessionConfig:
+    @field_validator("filename")
+    @classmethod
+    def _template(cls, value: str) -> str:
         try:
-            self.filename.format(date="d", time="t", rig="r", n=1)
+            value.format(date="d", time="t", rig="r", n=1)
         except (KeyError, IndexError, ValueError) as err:
             raise ValueError(
-                f"filename template {self.filename!r} is invalid ({err}); "
+                f"filename template {value!r} is invalid (unknown field {err}); "
                 "use the fields {date}, {time}, {rig} and {n}"
             ) from None
-        if not self.filename.endswith(".mcap"):
-            raise ValueError(f"filename {self.filename!r} must end in .mcap")
-        return self
+        if not value.endswith(".mcap"):
+            raise ValueError(f"filename {value!r} must end in .mcap")
+        return value
 
 
 class SceneConfig(_Strict):
@@ -340,7 +348,7 @@ def parse_rig(text: str, *, file: str = "<rig>", check_plugins: bool = True) -> 
     except ValidationError as err:
         config = None
         issues.extend(_issues_from_validation(err, file, marks, key_marks))
-    issues.extend(_cross_check(data, file, marks, check_plugins))
+    issues.extend(_cross_check(data, file, marks, key_marks, check_plugins))
     if issues or config is None:
         raise RigError(sorted(issues, key=lambda i: (i.line, i.column)))
     return LoadedRig(config, None, text, marks)
@@ -354,7 +362,7 @@ def _items(data: Mapping[str, Any], key: str) -> list[tuple[int, dict[str, Any]]
 
 
 def _cross_check(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any],
-                 check_plugins: bool) -> Iterator[RigIssue]:
+                 key_marks: Mapping[Path_, Any], check_plugins: bool) -> Iterator[RigIssue]:
     """Checks across keys, on the raw data so that they run even when other keys failed."""
     names: dict[str, int] = {}
     for i, dev in _items(data, "devices"):
@@ -379,11 +387,11 @@ def _cross_check(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any],
                                f"found '{ref}', but no device has that name; devices: "
                                f"{', '.join(names) or 'none'}")
     if check_plugins:
-        yield from _check_plugins(data, file, marks)
+        yield from _check_plugins(data, file, marks, key_marks)
 
 
-def _check_plugins(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any]) \
-        -> Iterator[RigIssue]:
+def _check_plugins(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any],
+                   key_marks: Mapping[Path_, Any]) -> Iterator[RigIssue]:
     from devices.errors import DeviceNotAvailableError, PluginNotFoundError, TransportURLError
     from devices.registry import get_plugin
     from devices.transport import emulator_class, parse_url
@@ -407,7 +415,7 @@ def _check_plugins(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any
             try:
                 cls.Settings.model_validate(settings)
             except ValidationError as err:
-                for issue in _issues_from_validation(err, file, marks, {},
+                for issue in _issues_from_validation(err, file, marks, key_marks,
                                                      ("devices", i, "settings")):
                     if "unknown key" in issue.message:
                         allowed = ", ".join(cls.Settings.model_fields) or "none"

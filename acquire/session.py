@@ -397,7 +397,12 @@ class Session:
         for dev in devices:
             status = DeviceStatus(dev.name, dev.plugin)
             streams: dict[str, _Stream] = {}
-            for spec in dev.describe():
+            try:
+                specs = dev.describe()
+            except DeviceError as err:
+                self._record_failure_event("device_describe_failed", dev.name, err)
+                raise SessionError(str(err), path=self.path) from err
+            for spec in specs:
                 cid = self.writer.add_stream(dev.name, dev.plugin, spec)
                 sst = StreamStatus(f"/{dev.name}/{spec.name}", spec.rate_hz)
                 streams[spec.name] = _Stream(spec, sst.topic, cid, spec.schema, ClockModel(),

@@ -21,7 +21,7 @@ from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from devices.errors import DeviceError, DeviceInitError, SettingsError
+from devices.errors import DeviceError, DeviceInitError, SettingsError, TouchrigError
 from devices.schemas import Schema
 
 log = logging.getLogger(__name__)
@@ -258,7 +258,7 @@ class Device(abc.ABC):
                 self._open()
         except BaseException as err:
             self._safe_close()
-            if isinstance(err, DeviceError | KeyboardInterrupt):
+            if isinstance(err, TouchrigError | KeyboardInterrupt):
                 raise
             raise DeviceInitError(self.name, f"could not open {self.url}: {err}") from err
         self._state = "open"
