@@ -64,7 +64,7 @@ def cmd_devices(args: argparse.Namespace) -> int:
     ports, usb, problems = _attached()
     known = {(vid, pid): (p.name, label) for p in plugins for vid, pid, label in p.usb_ids}
     for item in (*ports, *usb):
-        match = known.get((item.get("vid"), item.get("pid")))
+        match = known.get((int(item.get("vid") or -1), int(item.get("pid") or -1)))
         item["matches"] = f"{match[0]} ({match[1]})" if match else None
     if args.json:
         print(json.dumps({

@@ -134,8 +134,7 @@ class ClockModel:
             hx.pop()
             hy.pop()
         if hx and x == hx[-1]:
-            if y < hy[-1]:
-                hy[-1] = y
+            hy[-1] = min(hy[-1], y)
         else:
             hx.append(x)
             hy.append(y)

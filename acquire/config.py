@@ -419,10 +419,11 @@ def _check_plugins(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any
                                                      ("devices", i, "settings")):
                     if "unknown key" in issue.message:
                         allowed = ", ".join(cls.Settings.model_fields) or "none"
-                        issue = RigIssue(issue.file, issue.line, issue.column, issue.key,
-                                         issue.message.split(";")[0]
-                                         + f"; settings of plugin '{plugin}': {allowed}")
-                    yield issue
+                        yield RigIssue(issue.file, issue.line, issue.column, issue.key,
+                                       issue.message.split(";")[0]
+                                       + f"; settings of plugin '{plugin}': {allowed}")
+                    else:
+                        yield issue
         url = dev.get("url")
         if isinstance(url, str):
             try:

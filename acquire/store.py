@@ -214,7 +214,7 @@ class SessionWriter:
         try:
             if self.failed is None:
                 try:
-                    self._writer.finish()
+                    self._writer.finish()  # type: ignore[no-untyped-call]
                 except OSError as err:
                     self.failed = err
                     raise StoreError(err.errno, f"finishing {self.path} failed: "

@@ -32,10 +32,10 @@ from devices.errors import TransportURLError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Emulator", "EmulatorLink", "EmulatorOptions", "LinkClosed"]
+__all__ = ["Emulator", "EmulatorLink", "EmulatorOptions", "LinkClosedError"]
 
 
-class LinkClosed(Exception):
+class LinkClosedError(Exception):
     """The emulator's end of the link was closed (unplugged or stopping)."""
 
 
@@ -70,7 +70,7 @@ class EmulatorLink:
         deadline = time.monotonic() + timeout_s
         while view:
             if self.closed:
-                raise LinkClosed
+                raise LinkClosedError
             try:
                 n = os.write(self.fd, view)
                 view = view[n:]
@@ -82,17 +82,17 @@ class EmulatorLink:
                 select.select([], [self.fd], [], min(left, 0.01))
             except OSError as err:
                 if err.errno in (errno.EIO, errno.EPIPE, errno.EBADF, errno.ECONNRESET):
-                    raise LinkClosed from err
+                    raise LinkClosedError from err
                 raise
 
     def read(self, max_bytes: int = 4096, timeout_s: float = 0.0) -> bytes:
         """Bytes from the driver, ``b""`` when none arrived within ``timeout_s``."""
         if self.closed:
-            raise LinkClosed
+            raise LinkClosedError
         try:
             ready, _, _ = select.select([self.fd], [], [], max(0.0, timeout_s))
         except (OSError, ValueError) as err:
-            raise LinkClosed from err
+            raise LinkClosedError from err
         if not ready:
             return b""
         try:
@@ -103,9 +103,9 @@ class EmulatorLink:
             if err.errno == errno.EIO:  # pty: nobody has the slave open right now
                 time.sleep(min(timeout_s, 0.01))
                 return b""
-            raise LinkClosed from err
+            raise LinkClosedError from err
         if not data and self.sock is not None:
-            raise LinkClosed
+            raise LinkClosedError
         return data
 
     def close(self) -> None:
@@ -257,7 +257,7 @@ class Emulator(abc.ABC):
                 continue
             try:
                 self.serve()
-            except LinkClosed:
+            except LinkClosedError:
                 log.debug("emulator %s: link closed", self.plugin)
             except Exception:
                 log.exception("emulator %s failed", self.plugin)
@@ -285,7 +285,7 @@ class Emulator(abc.ABC):
     def serve(self) -> None:
         """The protocol loop: answer commands, send data, until ``self.stopping`` is set.
 
-        Raise (or let through) :class:`LinkClosed` when the link goes away.
+        Raise (or let through) :class:`LinkClosedError` when the link goes away.
         """
 
     def sleep_until(self, t_monotonic: float) -> bool:

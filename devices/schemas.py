@@ -256,7 +256,7 @@ def log_message() -> ProtobufSchema:
 
     def build(p: Mapping[str, Any], ts: int, frame_id: str) -> Any:
         msg = Log(
-            level=_LOG_LEVELS.get(str(p.get("level", "info")), 2),
+            level=_LOG_LEVELS.get(str(p.get("level", "info")), 2),  # type: ignore[arg-type]
             message=str(p["message"]),
             name=str(p.get("name", "")),
         )

@@ -16,7 +16,7 @@ import logging
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, cast
 
 from mcap.records import (
     Attachment,
@@ -52,11 +52,13 @@ class _Scan:
 
 
 class _CountingFile:
+    """Counts the bytes read, to report where a broken file stops."""
+
     def __init__(self, f: Any) -> None:
         self.f = f
         self.pos = 0
 
-    def read(self, n: int = -1) -> bytes:
+    def read(self, n: int | None = -1) -> bytes:
         data: bytes = self.f.read(n)
         self.pos += len(data)
         return data
@@ -78,20 +80,26 @@ def iter_records(path: str | Path, state: _Scan | None = None) -> Iterator[Any]:
     state = state if state is not None else _Scan()
     with open(path, "rb") as raw:
         f = _CountingFile(raw)
-        reader = StreamReader(f, validate_crcs=True, record_size_limit=1 << 32)
+        reader = StreamReader(cast(IO[bytes], f), validate_crcs=True,
+                              record_size_limit=1 << 32)
         it = reader.records
+        count = 0
         while True:
             try:
                 record = next(it)
             except StopIteration:
                 break
             except Exception as err:  # truncated or corrupt tail
+                if count == 0:
+                    raise ValueError(f"{path} is not an MCAP file ({type(err).__name__}: "
+                                     f"{err})") from err
                 state.truncated_at = f.pos
                 state.error = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
                 log.info("%s: reading stopped near byte %d (%s)", path, f.pos, state.error)
                 break
             if isinstance(record, Footer):
                 state.finalized = True
+            count += 1
             yield record
 
 
@@ -358,5 +366,5 @@ def recover(src: str | Path, dst: str | Path) -> RecoverReport:
         w.add_metadata("recovered", {"source": str(src),
                                      "truncated_at": str(state.truncated_at),
                                      "error": state.error})
-        w.finish()
+        w.finish()  # type: ignore[no-untyped-call]
     return RecoverReport(Path(src), dst, n, state.finalized, state.truncated_at, last)

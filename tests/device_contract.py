@@ -8,6 +8,7 @@ URL; without it the hardware variant is skipped with a reason.
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
 from collections import defaultdict
@@ -15,11 +16,11 @@ from typing import Any, ClassVar
 
 import pytest
 from mcap.records import Channel, Schema
-from processing.load import decode_message
 
 from devices.base import Device, Sample
 from devices.errors import DeviceError, TransportURLError
 from devices.registry import get_plugin
+from processing.load import decode_message
 
 
 class DeviceContract:
@@ -97,9 +98,9 @@ class DeviceContract:
             seqs = [s.seq for s in got]
             assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
             dev_t = [s.device_time_ns for s in got]
-            assert all(b > a for a, b in zip(dev_t, dev_t[1:], strict=False))
+            assert all(b > a for a, b in itertools.pairwise(dev_t))
             host_t = [s.host_time_ns for s in got]
-            assert all(b >= a for a, b in zip(host_t, host_t[1:], strict=False))
+            assert all(b >= a for a, b in itertools.pairwise(host_t))
             assert abs(host_t[-1] - time.monotonic_ns()) < 10e9, "host time is monotonic_ns"
 
     def test_payloads_encode_and_decode_with_their_schema(self) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import pytest
@@ -39,7 +40,7 @@ def test_emulator_drops_show_as_sequence_gaps_and_nothing_else_is_lost() -> None
             samples.append(s)
         sent, dropped = emulator.sent[0], emulator.dropped[0]
     seqs = [s.seq for s in samples]
-    gaps = sum(b - a - 1 for a, b in zip(seqs, seqs[1:], strict=False))
+    gaps = sum(b - a - 1 for a, b in itertools.pairwise(seqs))
     assert len(samples) == sent, "every sample the source sent was read"
     assert dropped > 10
     # the source's losses are exactly the gaps (up to a loss at either end of the run)

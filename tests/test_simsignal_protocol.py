@@ -25,7 +25,7 @@ def _feed(data: bytes, cuts: list[int]) -> tuple[list[p.Frame], p.FrameParser]:
     parser = p.FrameParser()
     out: list[p.Frame] = []
     last = 0
-    for c in sorted(set(min(c, len(data)) for c in cuts)):
+    for c in sorted({min(c, len(data)) for c in cuts}):
         out += parser.feed(data[last:c])
         last = c
     out += parser.feed(data[last:])

@@ -90,7 +90,7 @@ class SimSignal(Device):
                         f"{frame.payload.decode('ascii', 'replace')}", setting="settings")
                 # data frames left over from an earlier run are discarded
         raise DeviceTimeoutError(
-            self.name, f"no answer to '{text.split()[0]}' from {self.url} within "
+            self.name, f"no answer to '{text.split(maxsplit=1)[0]}' from {self.url} within "
             f"{self.settings.reply_timeout_s} s", setting="url",
             fix="Is this the sim-signal source? Check the port or address")
 
