@@ -23,7 +23,7 @@ import time
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Self
+from typing import IO, Any, NoReturn, Self
 
 from mcap.writer import CompressionType, Writer
 
@@ -31,6 +31,7 @@ from devices.base import StreamSpec
 from devices.schemas import Schema
 
 log = logging.getLogger(__name__)
+_monotonic_ns = time.monotonic_ns
 
 __all__ = ["PROFILE", "SessionWriter", "StoreError"]
 
@@ -83,6 +84,7 @@ class SessionWriter:
         self._writer = Writer(self._stream, chunk_size=chunk_size_bytes,
                               compression=_COMPRESSION[compression])
         self._writer.start(profile=PROFILE, library=library)
+        self._add_message = self._writer.add_message
         self._schemas: dict[tuple[str, str, bytes], int] = {}
         self._channels: dict[str, int] = {}
         self._channel_schema: dict[str, Schema] = {}
@@ -150,12 +152,17 @@ class SessionWriter:
     def write(self, channel_id: int, data: bytes, *, log_time_ns: int, publish_time_ns: int,
               sequence: int = 0) -> None:
         """Write one encoded message; flushes when the flush interval has passed."""
-        self._guard(self._writer.add_message, channel_id, log_time_ns, data,
-                    max(0, publish_time_ns), sequence & 0xFFFFFFFF)
+        if self.failed is not None:
+            raise StoreError(f"the session file stopped accepting data: {self.failed}")
+        try:
+            self._add_message(channel_id, log_time_ns, data,
+                              publish_time_ns if publish_time_ns > 0 else 0,
+                              sequence & 0xFFFFFFFF)
+        except OSError as err:
+            self._guard_failed(err)
         self.messages_written += 1
         self.bytes_written += len(data)
-        now = time.monotonic_ns()
-        if now - self._last_flush >= self._flush_interval_ns:
+        if _monotonic_ns() - self._last_flush >= self._flush_interval_ns:
             self.flush()
 
     def write_topic(self, topic: str, payload: Any, *, log_time_ns: int,
@@ -195,10 +202,12 @@ class SessionWriter:
         try:
             return fn(*args)
         except OSError as err:
-            self.failed = err
-            where = self.path or "the output stream"
-            raise StoreError(err.errno, f"writing {where} failed: {err.strerror or err}") \
-                from err
+            self._guard_failed(err)
+
+    def _guard_failed(self, err: OSError) -> NoReturn:
+        self.failed = err
+        where = self.path or "the output stream"
+        raise StoreError(err.errno, f"writing {where} failed: {err.strerror or err}") from err
 
     # -- finishing ---------------------------------------------------------------------
 

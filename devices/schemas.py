@@ -92,8 +92,9 @@ class JsonSchema(Schema):
     def encode(self, payload: Any, timestamp_ns: int, frame_id: str = "") -> bytes:
         if isinstance(payload, Encoded):
             return payload.data
-        doc = {"timestamp": time_json(timestamp_ns), **payload}
-        return json.dumps(doc, separators=(",", ":"), default=_json_default).encode()
+        sec, nsec = divmod(int(timestamp_ns), 1_000_000_000)
+        doc = {"timestamp": {"sec": sec, "nsec": nsec}, **payload}
+        return _ENCODER.encode(doc).encode()
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,10 @@ def _json_default(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"cannot write {type(obj).__name__} as JSON")
+
+
+#: One encoder for every JSON message (json.dumps with options builds a new one per call).
+_ENCODER = json.JSONEncoder(separators=(",", ":"), default=_json_default, check_circular=False)
 
 
 def time_json(time_ns: int) -> dict[str, int]:
