@@ -61,16 +61,17 @@ class StatusDisplay:
 
         t = Table(title=f"{session.cfg.name}: {session.elapsed_s():.1f} s -> "
                   f"{session.path.name}", expand=False)
-        for col in ("device", "state", "stream", "rate / nominal", "dropped", "queue",
+        for col in ("device", "state", "stream", "Hz / nominal", "dropped", "queue (lost)",
                     "last error"):
-            t.add_column(col)
+            t.add_column(col, no_wrap=col != "last error")
         for d in session.status():
             first = True
-            for s in d.streams.values():
-                t.add_row(d.name if first else "", d.state if first else "",
-                          s.topic, _rate(s.rate_hz, s.nominal_rate_hz), str(s.dropped),
-                          f"{d.queue_depth} (lost {d.queue_drops})" if first else "",
-                          d.last_error[:60] if first else "")
+            for name, s in d.streams.items():
+                nominal = f"{s.nominal_rate_hz:g}" if s.nominal_rate_hz else "-"
+                t.add_row(d.name if first else "", d.state if first else "", name,
+                          f"{s.rate_hz:.1f} / {nominal}", str(s.dropped),
+                          f"{d.queue_depth} ({d.queue_drops})" if first else "",
+                          d.last_error[:80] if first else "")
                 first = False
         return t
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -131,3 +132,42 @@ def test_devices_json(env) -> None:
 @pytest.mark.parametrize("args", [["record"], ["bogus"]])
 def test_usage_errors_exit_2(env, args) -> None:
     assert run(args, env).returncode == 2
+
+
+def test_live_table_on_a_terminal(env, tmp_path: Path) -> None:
+    """On a TTY the status is a live table; standard output still ends with the path."""
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    try:
+        p = subprocess.Popen([*TOUCHRIG, "record", "rigs/sim-signal.yaml", "--auto",
+                              "--duration", "2.5", "--out", str(tmp_path)], cwd=REPO, env=env,
+                             stdout=subprocess.PIPE, stderr=slave, text=True)
+        os.close(slave)
+        screen = b""
+        while True:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:  # EIO: the child closed the terminal
+                break
+            if not chunk:
+                break
+            screen += chunk
+        out, _ = p.communicate(timeout=60)
+    finally:
+        os.close(master)
+    assert p.returncode == 0
+    text = screen.decode("utf-8", "replace")
+    assert "Hz / nominal" in text and "┃" in text
+    assert "│ sig    │ recording │ signal" in text
+    assert Path(out.strip().splitlines()[-1]).is_file()
+
+
+def test_open3d_imports_after_loading_the_wheel_libusb(env) -> None:
+    code = ("from devices.transport import load_libusb; print(load_libusb()); "
+            "import open3d; print(open3d.__version__)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "libusb" in p.stdout.splitlines()[0]
