@@ -284,7 +284,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    rig = REPO_RIGS / "sim-signal.yaml"
+    rig = REPO_RIGS / "sim-demo.yaml"
     if not rig.is_file():
         _err(f"the demo rig {rig} is missing; run the demo from a touchrig checkout")
         return 2
@@ -292,6 +292,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if path is None or not path.exists():
         return code or 1
     print_info(path, as_json=False)
+    from processing.truth import HEADER, summarise_truth
+
+    rows = [t.as_row() for t in summarise_truth(path)]
+    if rows:
+        print("\nWhat the virtual toucher did (truth, during contact):")
+        widths = [max(len(r[i]) for r in [HEADER, *rows]) for i in range(len(HEADER))]
+        for r in [HEADER, *rows]:
+            print("  " + "  ".join(c.rjust(w) if i != 1 else c.ljust(w)
+                                   for i, (c, w) in enumerate(zip(r, widths, strict=True))))
     print(path)
     return code
 
@@ -336,7 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="record a short simulated session and describe it")
     p.add_argument("--out", default="sessions", help="output folder (default: sessions)")
-    p.add_argument("--duration", type=float, default=6.0, help="seconds (default 6)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop after this many seconds (default: the whole demo, about 25 s)")
     p.set_defaults(func=cmd_demo)
     return ap
 
@@ -355,6 +365,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         _err("interrupted")
         return 130
+    except BrokenPipeError:  # `touchrig info x.mcap | head`
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     return code
 
 

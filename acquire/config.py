@@ -101,6 +101,10 @@ class SceneConfig(_Strict):
     seed: int = 0
     #: Scene seconds per wall-clock second (1 = real time).
     speed: float = Field(1.0, gt=0, le=1000)
+    #: Simulated toucher style (an index); leave out for the trained toucher.
+    toucher: int | None = Field(None, ge=0)
+    #: Spacing of the dense arm-surface samples of the contact truth, mm.
+    spacing_mm: float = Field(1.25, ge=0.25, le=5)
 
 
 class BlockConfig(_Strict):
@@ -375,7 +379,7 @@ def _cross_check(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any],
                            f"device name '{name}' is used twice (also devices"
                            f"[{names[name]}]); names must be unique")
         names[name] = i
-        if name in {"session", "clock", "truth"}:
+        if name in {"session", "clock"} or (name == "truth" and dev.get("plugin") != "truth"):
             yield RigIssue(file, line, col, f"devices[{i}].name",
                            f"'{name}' is reserved for touchrig's own topics; pick another")
     for i, v in _items(data, "validation"):

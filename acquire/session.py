@@ -263,6 +263,8 @@ class Session:
         self._failures: list[str] = []
         self.stopped_by = ""
         self.started_ns = 0
+        #: wall seconds per scene second (a scene running faster than real time)
+        self._time_scale = 1.0 / float(getattr(getattr(self.sim, "clock", None), "speed", 1.0))
 
     # -- public ----------------------------------------------------------------------------
 
@@ -624,9 +626,18 @@ class Session:
         assert self.operator is not None
         return self.operator.ask(text)
 
+    def _trial_duration(self, trial: Trial) -> float | None:
+        if trial.duration_s is None and self.auto:
+            assert self.cfg.protocol is not None
+            return self.cfg.protocol.auto_duration_s
+        return trial.duration_s
+
     def _run_protocol(self, on_tick: Callable[[Session], None] | None) -> None:
         self._deadline = (time.monotonic() + self.duration_s) if self.duration_s else None
         trials = plan_trials(self.cfg.protocol)
+        if hasattr(self.sim, "prepare"):
+            self.sim.prepare([_trial_spec(t, self._trial_duration(t) or 30.0)
+                              for t in trials])
         if not trials:
             if self._deadline is not None or self.auto:
                 if self._deadline is None:
@@ -671,26 +682,27 @@ class Session:
                 if not line.strip():
                     break
                 self.event("note", text=line.strip(), trial=trial.index)
+        duration = self._trial_duration(trial)
+        if hasattr(self.sim, "begin_trial"):
+            self.sim.begin_trial(_trial_spec(trial, duration or 30.0))
         start = self.clock.now()
         meta = trial.as_metadata()
         self.event("trial_start", start_ns=start, end_ns=start, **meta)
-        duration = trial.duration_s
-        if duration is None and self.auto:
-            assert self.cfg.protocol is not None
-            duration = self.cfg.protocol.auto_duration_s
         completed = True
         if duration is not None:
-            completed = self._wait(duration, on_tick)
+            completed = self._wait(duration * self._time_scale, on_tick)
         else:
             line = self._ask(f"{trial.label}: recording — Enter to stop")
             completed = line is not None
+        if hasattr(self.sim, "end_trial"):
+            self.sim.end_trial()
         stop = self.clock.now()
         self.event("trial_stop", start_ns=start, end_ns=stop,
                    completed="yes" if completed else "no", **meta)
         if not completed:
             return False
         if trial.rest_s:
-            return self._wait(trial.rest_s, on_tick)
+            return self._wait(trial.rest_s * self._time_scale, on_tick)
         return True
 
     # -- shutdown --------------------------------------------------------------------------
@@ -750,7 +762,18 @@ class Session:
 
 
 def _make_sim(rig: LoadedRig) -> Any:
-    """The simulation context of a rig with a ``scene`` section (None otherwise)."""
+    """The virtual scene of a rig with a ``scene`` section (None otherwise)."""
     if rig.config.scene is None:
         return None
-    return rig.config.scene.model_dump()
+    from devices.sim.scene import Scene
+
+    simulated = [d.name for d in rig.config.devices
+                 if (d.url or "").startswith("sim://") or d.plugin == "truth"]
+    return Scene.from_config(rig.config.scene.model_dump(), devices=simulated)
+
+
+def _trial_spec(trial: Trial, duration_s: float) -> Any:
+    from devices.sim.scene import TrialSpec
+
+    return TrialSpec(trial.index, trial.gesture, trial.level, trial.direction, duration_s,
+                     dict(trial.params))

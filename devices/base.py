@@ -149,6 +149,8 @@ class Device(abc.ABC):
     emulator: ClassVar[str | None] = None
     #: URL used when the rig gives none.
     default_url: ClassVar[str | None] = None
+    #: False for devices that read no transport (the scene's truth).
+    needs_transport: ClassVar[bool] = True
     #: (vendor id, product id, label) of USB devices this plugin drives.
     usb_ids: ClassVar[tuple[tuple[int, int, str], ...]] = ()
 
@@ -249,6 +251,8 @@ class Device(abc.ABC):
             if self.url.startswith("replay://"):
                 self.describe()
                 self._replay.open()
+            elif not self.needs_transport:
+                self._open()
             else:
                 from devices.transport import open_transport
 

@@ -134,18 +134,22 @@ class Emulator(abc.ABC):
         The ``sim://`` URL query, validated against ``Options``.
     sim
         The shared simulation context (the virtual scene), when the session has one.
+    device
+        The rig's name of the device (for the scene's clock registry and messages).
     """
 
     plugin: ClassVar[str] = ""
     Options: ClassVar[type[EmulatorOptions]] = EmulatorOptions
 
     def __init__(self, options: Mapping[str, Any] | EmulatorOptions | None = None, *,
-                 sim: Any = None) -> None:
+                 sim: Any = None, device: str = "") -> None:
         if isinstance(options, EmulatorOptions):
             self.options = options
         else:
             self.options = self.parse_options(options or {})
         self.sim = sim
+        #: The rig's name of the device this emulator stands in for.
+        self.device = device or self.plugin
         self.stopping = threading.Event()
         self.link: EmulatorLink | None = None
         self._thread: threading.Thread | None = None

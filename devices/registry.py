@@ -32,6 +32,7 @@ ENTRY_POINT_GROUP = "touchrig.devices"
 #: Built-in plugins: name -> "module:Class".
 BUILTIN: dict[str, str] = {
     "sim-signal": "devices.simsignal.device:SimSignal",
+    "truth": "devices.sim.truth:Truth",
 }
 
 

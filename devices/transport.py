@@ -518,7 +518,7 @@ def open_transport(
     if parsed.scheme == "sim":
         cls = emulator_class(parsed.target)
         options = {k: v[-1] for k, v in parsed.options.items()}
-        emulator = cls(options, sim=sim)
+        emulator = cls(options, sim=sim, device=device)
         driver_url = emulator.start()
         try:
             inner = _connect_retry(driver_url, device, serial_defaults, connect_timeout_s)

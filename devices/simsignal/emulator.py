@@ -136,6 +136,15 @@ class SimSignalEmulator(Emulator):
         freqs = np.arange(1, channels + 1, dtype=np.float64)
         t0 = time.monotonic()
         self.true_clock = (t0, drift, o.offset_s)
+        if hasattr(self.sim, "register_clock"):
+            from devices.sim.clocks import Delivery, DeviceClock
+
+            # the source's clock reads offset_s when streaming starts, at scene time now
+            t_scene = self.sim.now()
+            self.sim.register_clock(
+                self.device, DeviceClock(o.offset_s - t_scene * (1 + drift), o.drift_ppm),
+                Delivery(latency_ms=0.0, burst_ms=(o.burst_ms, o.burst_ms),
+                         drop_prob=o.drop_prob))
         k_sig = k_frame = 0
         burst = o.burst_ms / 1000.0
         while self.streaming and not self.stopping.is_set():

@@ -1,0 +1,19 @@
+# Contact area validation (paper section 4.2, Table 3), on the virtual scene.
+# The pressure mat and the depth camera join this rig when their emulators land.
+name: sim-area
+description: Contact area, depth camera against the pressure mat (paper Table 3), simulated
+session:
+  output: sessions
+scene: {seed: 8}
+devices:
+  - name: truth
+    plugin: truth
+protocol:
+  order: sequential
+  blocks:
+    - {gesture: press, label: "Single-finger pressing", params: {fingers: single}, levels: [low, medium, high], repeats: 3, duration_s: 5, rest_s: 1}
+    - {gesture: press, label: "Multiple-finger pressing", params: {fingers: multi}, levels: [low, medium, high], repeats: 3, duration_s: 5, rest_s: 1}
+    - {gesture: hold, label: "Holding", levels: [low, medium, high], repeats: 3, duration_s: 5, rest_s: 1}
+    - {gesture: shake, label: "Shaking, irregular", repeats: 1, duration_s: 30}
+validation:
+  - {name: area, reference: truth, measured: truth, quantity: area}

@@ -1,0 +1,23 @@
+# Indentation depth validation (paper section 4.3, Table 4), on the virtual scene.
+# The laser sensor, the pressure mat and the depth camera join this rig when their emulators
+# land.
+name: sim-depth
+description: Indentation depth, depth camera against the laser sensor and the pressure mat (paper Table 4), simulated
+session:
+  output: sessions
+scene: {seed: 9}
+devices:
+  - name: truth
+    plugin: truth
+protocol:
+  order: sequential
+  blocks:
+    # with the laser sensor: four quick taps per trial
+    - {gesture: tap, label: "Multiple-finger tapping", params: {posture: four-fingers, taps: 4}, levels: [low, medium, high], repeats: 3, duration_s: 4, rest_s: 1}
+    - {gesture: tap, label: "Palm tapping", params: {posture: palm, taps: 4}, levels: [low, medium, high], repeats: 3, duration_s: 4, rest_s: 1}
+    # with the pressure mat
+    - {gesture: press, label: "Single-finger pressing", params: {fingers: single}, levels: [low, medium, high], repeats: 3, duration_s: 5, rest_s: 1}
+    - {gesture: press, label: "Multiple-finger pressing", params: {fingers: multi}, levels: [low, medium, high], repeats: 3, duration_s: 5, rest_s: 1}
+    - {gesture: hold, label: "Holding", levels: [low, medium, high], repeats: 3, duration_s: 5, rest_s: 1}
+validation:
+  - {name: depth, reference: truth, measured: truth, quantity: depth}
