@@ -33,6 +33,9 @@ ENTRY_POINT_GROUP = "touchrig.devices"
 BUILTIN: dict[str, str] = {
     "sim-signal": "devices.simsignal.device:SimSignal",
     "truth": "devices.sim.truth:Truth",
+    "ild1402": "devices.ild1402.device:ILD1402",
+    "trakstar": "devices.trakstar.device:TrakStar",
+    "can": "devices.can.device:CanBus",
 }
 
 

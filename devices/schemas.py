@@ -27,8 +27,13 @@ __all__ = [
     "RecordedSchema",
     "Schema",
     "compressed_image",
+    "camera_calibration",
     "event",
+    "frame_transform",
+    "grid",
     "json_schema",
+    "pose_in_frame",
+    "protobuf_schema",
     "log_message",
     "raw_image",
     "time_json",
@@ -135,6 +140,14 @@ def _descriptor_bytes(message_class: Any) -> bytes:
 
         _PROTO_CACHE[name] = bytes(build_file_descriptor_set(message_class).SerializeToString())
     return _PROTO_CACHE[name]
+
+
+def protobuf_schema(message_class: Any, build: Callable[[Any, int, str], Any]) -> ProtobufSchema:
+    """A schema for any protobuf message class (a plugin's own, or a Foxglove one).
+
+    ``build(payload, timestamp_ns, frame_id)`` returns the message to serialise.
+    """
+    return _protobuf(message_class, build)
 
 
 def _protobuf(message_class: Any, build: Callable[[Any, int, str], Any]) -> ProtobufSchema:
@@ -269,3 +282,94 @@ def log_message() -> ProtobufSchema:
         return msg
 
     return _protobuf(Log, build)
+
+
+def pose_in_frame() -> ProtobufSchema:
+    """``foxglove.PoseInFrame``.
+
+    The payload is ``{"position_mm": (x, y, z), "orientation_xyzw": (x, y, z, w)}``; the
+    position is written in metres, as Foxglove expects.
+    """
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+
+    def build(p: Mapping[str, Any], ts: int, frame_id: str) -> Any:
+        msg = PoseInFrame(frame_id=frame_id)
+        msg.timestamp.FromNanoseconds(ts)
+        x, y, z = (float(v) / 1000.0 for v in p["position_mm"])
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = x, y, z
+        qx, qy, qz, qw = (float(v) for v in p["orientation_xyzw"])
+        o = msg.pose.orientation
+        o.x, o.y, o.z, o.w = qx, qy, qz, qw
+        return msg
+
+    return _protobuf(PoseInFrame, build)
+
+
+def frame_transform() -> ProtobufSchema:
+    """``foxglove.FrameTransform``.
+
+    The payload is ``{"parent": str, "child": str, "translation_mm": (x, y, z),
+    "rotation_xyzw": (x, y, z, w)}``; the translation is written in metres.
+    """
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+
+    def build(p: Mapping[str, Any], ts: int, frame_id: str) -> Any:
+        msg = FrameTransform(parent_frame_id=p["parent"], child_frame_id=p["child"])
+        msg.timestamp.FromNanoseconds(ts)
+        t = msg.translation
+        t.x, t.y, t.z = (float(v) / 1000.0 for v in p["translation_mm"])
+        r = msg.rotation
+        r.x, r.y, r.z, r.w = (float(v) for v in p["rotation_xyzw"])
+        return msg
+
+    return _protobuf(FrameTransform, build)
+
+
+def camera_calibration() -> ProtobufSchema:
+    """``foxglove.CameraCalibration``.
+
+    The payload is ``{"width", "height", "distortion_model", "D", "K", "R", "P"}`` with the
+    matrices row-major (K 9 values, R 9, P 12), as in Foxglove's schema.
+    """
+    from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+
+    def build(p: Mapping[str, Any], ts: int, frame_id: str) -> Any:
+        msg = CameraCalibration(
+            frame_id=frame_id, width=int(p["width"]), height=int(p["height"]),
+            distortion_model=str(p.get("distortion_model", "")),
+            D=[float(v) for v in p.get("D", [])], K=[float(v) for v in p["K"]],
+            R=[float(v) for v in p.get("R", [1, 0, 0, 0, 1, 0, 0, 0, 1])],
+            P=[float(v) for v in p.get("P", [0.0] * 12)])
+        msg.timestamp.FromNanoseconds(ts)
+        return msg
+
+    return _protobuf(CameraCalibration, build)
+
+
+def grid() -> ProtobufSchema:
+    """``foxglove.Grid`` of float32 cells.
+
+    The payload is ``{"values": 2-D array (rows, cols), "cell_size_mm": (x, y),
+    "fields": ("pressure_kpa",)}`` or, for several fields, ``"values"`` of shape
+    (rows, cols, n_fields).
+    """
+    from foxglove_schemas_protobuf.Grid_pb2 import Grid
+    from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+
+    def build(p: Mapping[str, Any], ts: int, frame_id: str) -> Any:
+        values = np.ascontiguousarray(p["values"], dtype="<f4")
+        if values.ndim == 2:
+            values = values[..., None]
+        rows, cols, nf = values.shape
+        names = list(p.get("fields", [f"f{i}" for i in range(nf)]))
+        msg = Grid(frame_id=frame_id, column_count=cols, cell_stride=4 * nf,
+                   row_stride=4 * nf * cols, data=values.tobytes(),
+                   fields=[PackedElementField(name=n, offset=4 * i, type=7)
+                           for i, n in enumerate(names)])
+        msg.timestamp.FromNanoseconds(ts)
+        sx, sy = (float(v) / 1000.0 for v in p.get("cell_size_mm", (1.0, 1.0)))
+        msg.cell_size.x, msg.cell_size.y = sx, sy
+        msg.pose.orientation.w = 1.0
+        return msg
+
+    return _protobuf(Grid, build)

@@ -284,8 +284,8 @@ class Scene:
             return float(s_hit) if s_hit >= 0 else 0.0
         steps = np.linspace(0, 1000, 4001)
         p = o + steps[:, None] * d
-        z = self.arm.top_z(p[:, 0], p[:, 1])
-        below = np.flatnonzero(np.nan_to_num(p[:, 2] - z, nan=1.0) <= 0)
+        zs = self.arm.top_z(p[:, 0], p[:, 1])
+        below = np.flatnonzero(np.nan_to_num(p[:, 2] - zs, nan=1.0) <= 0)
         if not len(below):
             return float("inf")
         i = below[0]
