@@ -26,15 +26,15 @@ __all__ = [
     "ProtobufSchema",
     "RecordedSchema",
     "Schema",
-    "compressed_image",
     "camera_calibration",
+    "compressed_image",
     "event",
     "frame_transform",
     "grid",
     "json_schema",
+    "log_message",
     "pose_in_frame",
     "protobuf_schema",
-    "log_message",
     "raw_image",
     "time_json",
 ]
@@ -360,11 +360,11 @@ def grid() -> ProtobufSchema:
         values = np.ascontiguousarray(p["values"], dtype="<f4")
         if values.ndim == 2:
             values = values[..., None]
-        rows, cols, nf = values.shape
+        _rows, cols, nf = values.shape
         names = list(p.get("fields", [f"f{i}" for i in range(nf)]))
         msg = Grid(frame_id=frame_id, column_count=cols, cell_stride=4 * nf,
                    row_stride=4 * nf * cols, data=values.tobytes(),
-                   fields=[PackedElementField(name=n, offset=4 * i, type=7)
+                   fields=[PackedElementField(name=n, offset=4 * i, type=7)  # type: ignore[arg-type]  # FLOAT32
                            for i, n in enumerate(names)])
         msg.timestamp.FromNanoseconds(ts)
         sx, sy = (float(v) / 1000.0 for v in p.get("cell_size_mm", (1.0, 1.0)))
