@@ -15,6 +15,9 @@ URL grammar (each scheme refuses options it does not know, listing the ones it a
 ``replay://FILE.mcap?topic=/laser/distance&speed=1&loop=0``
     Re-publishes recorded messages as the device's samples (handled by :class:`Device`
     through :mod:`devices.replay`; listed here so that one parser knows every scheme).
+``can://INTERFACE/CHANNEL?bitrate=500000``
+    A python-can bus (socketcan, pcan, kvaser, vector, serial, virtual...), opened by the
+    ``can`` plugin; its options are validated there.
 """
 
 from __future__ import annotations
@@ -69,6 +72,7 @@ SCHEMES: dict[str, set[str] | None] = {
     "usb": _USB_OPTIONS,
     "sim": None,
     "replay": _REPLAY_OPTIONS,
+    "can": None,  # can://INTERFACE/CHANNEL?...: opened by the can plugin through python-can
 }
 
 _BARE_PATH = re.compile(r"^(/|\./|\.\./|COM\d+$|\\\\\.\\)")
@@ -109,7 +113,7 @@ def parse_url(url: str) -> ParsedURL:
         )
     if scheme == "serial":
         target = parts.path or parts.netloc
-    elif scheme == "replay":
+    elif scheme in {"replay", "can"}:
         target = parts.netloc + parts.path
     else:
         target = parts.netloc
