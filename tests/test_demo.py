@@ -1,0 +1,68 @@
+"""The main job: `touchrig demo` on the virtual scene, and its truth checked analytically."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from processing.load import read_messages, scan
+from processing.truth import summarise_truth
+from tests.conftest import REPO, TOUCHRIG
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.CompletedProcess[str],
+                                                             Path]:
+    import os
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO)
+    out = tmp_path_factory.mktemp("demo")
+    p = subprocess.run([*TOUCHRIG, "demo", "--out", str(out)], cwd=REPO, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    return p, Path(p.stdout.strip().splitlines()[-1])
+
+
+def test_demo_writes_a_session_and_describes_it(demo) -> None:
+    p, path = demo
+    assert path.is_file()
+    assert "What the virtual toucher did" in p.stdout
+    s = scan(path)
+    assert s.finalized
+    topics = {x.topic: x for x in s.streams}
+    for t in ("/truth/hand", "/truth/contact", "/truth/touch", "/truth/scene",
+              "/truth/clock/sig", "/sig/signal"):
+        assert topics[t].count > 0, t
+    assert topics["/truth/contact"].dropped == 0 and topics["/truth/hand"].dropped == 0
+
+
+def test_demo_truth_passes_the_analytic_checks(demo) -> None:
+    _, path = demo
+    rows = {t.label: t for t in summarise_truth(path)}
+    stroke = rows["Stroke, longitudinal, medium velocity"]
+    assert 80 < stroke.v_longitudinal_mm_s < 101 and stroke.v_lateral_mm_s < 2
+    assert stroke.depth_max_mm == pytest.approx(1.5, abs=0.1)
+    tap = rows["Tap, vertical, medium force"]
+    assert tap.touches == 4 and tap.v_vertical_mm_s > 30
+    assert tap.depth_max_mm <= 3.0 + 0.05  # sampled at 30 Hz: the peak may be missed
+    press = rows["Single-finger pressing, high"]
+    assert press.depth_max_mm == pytest.approx(6.0, abs=0.3)
+    hold = rows["Hold, medium force"]
+    assert hold.depth_mm == pytest.approx(3.0, abs=0.3)
+    assert hold.area_mm2 > 10 * press.area_mm2
+    shake = rows["Shaking, irregular"]
+    assert shake.v_longitudinal_mm_s > 50 and shake.v_lateral_mm_s > 50
+
+
+def test_truth_clock_and_the_sessions_clock_model_agree(demo) -> None:
+    """The emulator's true drift (truth) against the session's online estimate."""
+    _, path = demo
+    truth = [m.message for m in read_messages(path, ["/truth/clock/sig"])]
+    assert truth[-1]["registered"] and truth[-1]["drift_ppm"] == pytest.approx(40.0)
+    est = [m.message for m in read_messages(path, ["/clock/sig"])
+           if m.message["stream"] == "signal"]
+    # the device clock runs 40 ppm fast, so host time per device time is 40 ppm short
+    assert est[-1]["skew_ppm"] == pytest.approx(-40.0, abs=20.0)
