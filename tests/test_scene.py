@@ -192,3 +192,26 @@ def test_every_gesture_of_the_validation_rigs_scripts_and_lands_in_range(rig: st
         t = np.linspace(g0, g1, 200 if trial.gesture == "tap" else 12)
         assert any(scene.contact(x).contact for x in t), f"{trial.label} never touches"
     assert seen
+
+
+def test_render_hook_depth_and_colour_markers() -> None:
+    from devices.sim.render import MARKERS, CameraModel, Renderer
+
+    scene = Scene(seed=3)
+    r = Renderer(scene)
+    cam = CameraModel(160, 144, 126.0, 126.0, 80.0, 72.0)  # a quarter-size NFOV camera
+    depth, colour = r.render(0.0, cam)  # the hand at rest above the arm
+    # a pixel on the forearm away from the hand: depth = z of the arm surface point
+    y = 20.0
+    p_arm = np.array([0.0, y, float(scene.arm.top_z(0.0, y))])
+    p_cam = scene.placement.arm_to_camera(p_arm)
+    u = round(cam.cx + cam.fx * p_cam[0] / p_cam[2])
+    v = round(cam.cy + cam.fy * p_cam[1] / p_cam[2])
+    assert abs(int(depth[v, u]) - p_cam[2]) <= 2.0
+    # the hand is nearer the camera than the arm, and its marker is visible on its back
+    m = r.markers(0.0)["hand"]
+    u, v = (round(cam.cx + cam.fx * m[0] / m[2]), round(cam.cy + cam.fy * m[1] / m[2]))
+    assert abs(int(depth[v, u]) - m[2]) <= 3.0
+    blue = np.all(colour == np.array(MARKERS["hand"][0], dtype=np.uint8), axis=-1)
+    assert blue.sum() > 0 and blue[v - 1:v + 2, u - 1:u + 2].any()
+    assert depth.dtype == np.uint16 and depth.shape == (144, 160)
