@@ -204,6 +204,14 @@ class Device(abc.ABC):
                 fix=f"Settings of plugin '{cls.plugin}': {allowed}",
             ) from err
 
+    def serial_defaults(self) -> dict[str, Any]:
+        """pyserial settings used on serial ports unless the URL overrides them.
+
+        Drivers override this to take the line speed from their settings
+        (``{"baudrate": self.settings.baudrate}``); a URL's ``?baudrate=`` still wins.
+        """
+        return {}
+
     @classmethod
     def available(cls) -> tuple[bool, str]:
         """Whether the plugin can run on this machine, and why not."""
@@ -257,7 +265,8 @@ class Device(abc.ABC):
                 from devices.transport import open_transport
 
                 self.transport = open_transport(
-                    self.url, device=self.name, plugin=self.plugin, sim=self.sim
+                    self.url, device=self.name, plugin=self.plugin, sim=self.sim,
+                    serial_defaults=self.serial_defaults(),
                 )
                 self._open()
         except BaseException as err:
