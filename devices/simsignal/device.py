@@ -81,14 +81,18 @@ class SimSignal(Device):
         self.transport.write(p.encode(p.Kind.COMMAND, text.encode()))
         deadline = time.monotonic() + self.settings.reply_timeout_s
         while time.monotonic() < deadline:
-            for frame in self._parser.feed(self.transport.read(65536, 0.05)):
+            frames = self._parser.feed(self.transport.read(65536, 0.05))
+            for i, frame in enumerate(frames):
                 if frame.kind == p.Kind.ACK:
+                    # data that came right after the answer (START) belongs to this run
+                    self._early = [f for f in frames[i + 1:] if f.kind == p.Kind.DATA]
+                    self._early_host_ns = time.monotonic_ns()
                     return frame.payload.decode("ascii", "replace")
                 if frame.kind == p.Kind.ERR:
                     raise DeviceProtocolError(
                         self.name, f"the source refused '{text}': "
                         f"{frame.payload.decode('ascii', 'replace')}", setting="settings")
-                # data frames left over from an earlier run are discarded
+                # data frames before the answer are left over from an earlier run
         raise DeviceTimeoutError(
             self.name, f"no answer to '{text.split(maxsplit=1)[0]}' from {self.url} within "
             f"{self.settings.reply_timeout_s} s", setting="url",
@@ -113,14 +117,22 @@ class SimSignal(Device):
     def _stop(self) -> None:
         self.transport.write(p.encode(p.Kind.COMMAND, b"STOP"))
 
+    _early: list[p.Frame] = []
+    _early_host_ns = 0
+
     def _read_internal(self, timeout_s: float) -> Sequence[Sample]:
-        data = self.transport.read(1 << 20, timeout_s)
-        host_ns = time.monotonic_ns()
-        if not data:
-            return ()
+        if self._early:
+            frames, host_ns = self._early, self._early_host_ns
+            self._early = []
+        else:
+            data = self.transport.read(1 << 20, timeout_s)
+            host_ns = time.monotonic_ns()
+            if not data:
+                return ()
+            frames = self._parser.feed(data)
         out: list[Sample] = []
         s = self.settings
-        for f in self._parser.feed(data):
+        for f in frames:
             if f.kind == p.Kind.DATA:
                 dev_ns = f.device_time_us * 1000
                 if f.stream == 0:
