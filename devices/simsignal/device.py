@@ -53,6 +53,8 @@ class SimSignal(Device):
     def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
         self._parser = p.FrameParser()
+        self._early: list[p.Frame] = []
+        self._early_host_ns = 0
         self._signal_schema = json_schema(
             "touchrig.Signal",
             {"values": {"type": "array", "items": {"type": "number"},
@@ -116,9 +118,6 @@ class SimSignal(Device):
 
     def _stop(self) -> None:
         self.transport.write(p.encode(p.Kind.COMMAND, b"STOP"))
-
-    _early: list[p.Frame] = []
-    _early_host_ns = 0
 
     def _read_internal(self, timeout_s: float) -> Sequence[Sample]:
         if self._early:
