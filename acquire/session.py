@@ -467,15 +467,18 @@ class Session:
         dev = r.device
         q = r.queue
         wake = self._wake
+        has_events = isinstance(dev, HasEvents)
         try:
             while not self._stop.is_set():
                 try:
                     sample = dev.read(0.1)
                 except DeviceDisconnectedError as err:
+                    self._device_events(r)
                     if not self._reconnect(r, err):
                         return
                     continue
                 except Exception as err:
+                    self._device_events(r)
                     r.status.state = "failed"
                     r.status.last_error = str(err)
                     self._failures.append(f"{dev.name}: {err}")
@@ -483,6 +486,8 @@ class Session:
                                error_type=type(err).__name__)
                     log.error("%s", err)
                     return
+                if has_events:
+                    self._device_events(r)
                 if sample is None:
                     continue
                 try:
@@ -490,12 +495,29 @@ class Session:
                 except queue.Full:
                     r.status.queue_drops += 1
                 wake.set()
-                if isinstance(dev, HasEvents):
-                    for ev in dev.pop_events():
-                        self.event(str(ev.pop("kind", "device_event")), device=dev.name, **ev)
+            # the session is stopping: hand over what the device already holds
+            for _ in range(100_000):
+                try:
+                    sample = dev.read(0.0)
+                except Exception:
+                    break
+                if sample is None:
+                    break
+                try:
+                    q.put_nowait(sample)
+                except queue.Full:
+                    r.status.queue_drops += 1
+            self._device_events(r)
         finally:
             r.done.set()
             wake.set()
+
+    def _device_events(self, r: _Reader) -> None:
+        dev = r.device
+        if isinstance(dev, HasEvents):
+            for raw in dev.pop_events():
+                ev = dict(raw)
+                self.event(str(ev.pop("kind", "device_event")), device=dev.name, **ev)
 
     def _reconnect(self, r: _Reader, err: DeviceError) -> bool:
         dev = r.device

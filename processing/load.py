@@ -229,8 +229,9 @@ def _event_dict(msg: Any, log_time: int) -> dict[str, Any]:
 def scan(path: str | Path, *, events_topic: str = "/session/events") -> SessionSummary:
     """Read a whole session file and summarise it.
 
-    Drops are gaps in each stream's MCAP sequence numbers (the devices' own counters); a
-    sequence that goes backwards starts a new segment (a reconnect or restart), not a drop.
+    Drops are gaps in each stream's MCAP sequence numbers (the devices' own counters), for
+    every stream, regular or not; a sequence that goes backwards starts a new segment (a
+    reconnect or restart), not a drop.
     Rates are over host arrival times (``log_time``).
     """
     state = _Scan()
@@ -270,8 +271,8 @@ def scan(path: str | Path, *, events_topic: str = "/session/events") -> SessionS
             if st._last_seq is not None:
                 if seq > st._last_seq + 1:
                     st.dropped += seq - st._last_seq - 1
-                elif seq <= st._last_seq and st.nominal_rate_hz is not None:
-                    st.segments += 1
+                elif seq < st._last_seq:
+                    st.segments += 1  # the device restarted its counter (a reconnect)
             st._last_seq = seq
             t_min = r.log_time if t_min is None else min(t_min, r.log_time)
             t_max = r.log_time if t_max is None else max(t_max, r.log_time)
@@ -287,10 +288,8 @@ def scan(path: str | Path, *, events_topic: str = "/session/events") -> SessionS
         if st.count > 1 and st.first_log_ns is not None and st.last_log_ns is not None:
             span = (st.last_log_ns - st.first_log_ns) / 1e9
             st.rate_hz = (st.count - 1) / span if span > 0 else 0.0
-    # Streams without sequence numbers (events, clock estimates) cannot drop by gap.
-    for st in streams.values():
-        if st.nominal_rate_hz is None:
-            st.dropped = 0
+    # Streams written without sequence numbers (events, clock estimates: always 0) show no
+    # gaps, so they report no drops.
     duration = (t_max - t_min) / 1e9 if t_min is not None and t_max is not None else 0.0
     return SessionSummary(Path(path), state.finalized, state.truncated_at, state.error,
                           duration, t_min, t_max, sorted(streams.values(), key=lambda s: s.topic),
