@@ -8,6 +8,11 @@ scene: {seed: 1}
 devices:
   - name: truth
     plugin: truth
+  - name: laser
+    plugin: ild1402
+    # the beam over the middle of the forearm; the sensor 140 mm above the arm top
+    url: sim://ild1402?seed=1
+    settings: {rate_hz: 1500}
   - name: sig
     plugin: sim-signal
     url: sim://sim-signal?seed=1&drift_ppm=40&drop_prob=0.001

@@ -1,6 +1,5 @@
 # Indentation depth validation (paper section 4.3, Table 4), on the virtual scene.
-# The laser sensor, the pressure mat and the depth camera join this rig when their emulators
-# land.
+# The pressure mat and the depth camera join this rig when their emulators land.
 name: sim-depth
 description: Indentation depth, depth camera against the laser sensor and the pressure mat (paper Table 4), simulated
 session:
@@ -9,6 +8,11 @@ scene: {seed: 9}
 devices:
   - name: truth
     plugin: truth
+  - name: laser
+    plugin: ild1402
+    # the beam over the middle of the forearm; the sensor 140 mm above the arm top
+    url: sim://ild1402?seed=9
+    settings: {rate_hz: 1500}
 protocol:
   order: sequential
   blocks:
@@ -20,4 +24,4 @@ protocol:
     - {gesture: press, label: "Multiple-finger pressing", params: {fingers: multi}, levels: [low, medium, high], repeats: 3, duration_s: 5, rest_s: 1}
     - {gesture: hold, label: "Holding", levels: [low, medium, high], repeats: 3, duration_s: 5, rest_s: 1}
 validation:
-  - {name: depth, reference: truth, measured: truth, quantity: depth}
+  - {name: laser-depth, reference: truth, measured: laser, quantity: depth}

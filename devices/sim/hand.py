@@ -15,6 +15,8 @@ shows in validation scores instead of cancelling out.
 
 from __future__ import annotations
 
+import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -115,8 +117,7 @@ class Hand:
     """
 
     scale: float = 1.0
-    _cache: dict[tuple[Any, ...], Any] = field(default_factory=dict, repr=False,
-                                               compare=False)
+    _cache: _Lru = field(default_factory=lambda: _Lru(512), repr=False, compare=False)
 
     def joints_local(self, flexion: tuple[float, ...]) -> np.ndarray:
         """(21, 3) joint positions in the hand frame, mm."""
@@ -225,6 +226,45 @@ class Hand:
         d = _smooth_min(np.stack([d_fingers, d_palm, d_thenar], -1), 5.0 * s)
         return d.reshape(np.shape(points)[:-1])
 
+    def sdf_point(self, point_mm: np.ndarray, pose: HandPose) -> float:
+        """Signed distance (mm) of one arm-frame point: the same field as :meth:`sdf`, in
+        plain Python floats, about ten times faster for a single point (ray marching)."""
+        lx, ly, lz = ((np.asarray(point_mm, dtype=float) - pose.position_mm)
+                      @ pose.rotation).tolist()
+        key = ("scalar", *(round(f, 4) for f in pose.flexion))
+        prims = self._cache.get(key)
+        if prims is None:
+            A, B, RA, RB = self._primitives(pose.flexion)
+            ab = B - A
+            prims = [(*a, *d, 1.0 / float(d @ d), ra, rb - ra)
+                     for a, d, ra, rb in zip(A.tolist(), ab, RA.tolist(), RB.tolist(),
+                                             strict=True)]
+            prims = [tuple(float(v) for v in q) for q in prims]
+            self._cache[key] = prims
+        best = math.inf
+        for ax, ay, az, dx, dy, dz, inv, ra, dr in prims:
+            px, py, pz = lx - ax, ly - ay, lz - az
+            t = (px * dx + py * dy + pz * dz) * inv
+            t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t
+            qx, qy, qz = px - t * dx, py - t * dy, pz - t * dz
+            d = math.sqrt(qx * qx + qy * qy + qz * qz) - (ra + t * dr)
+            if d < best:  # noqa: PLR1730 - min() costs a call per primitive
+                best = d
+        sc = self.scale
+        cx, cy, cz = -34.0 * sc, -6.0 * sc, -3.0 * sc
+        hx, hy, hz = 34.0 * sc, 38.0 * sc, 6.0 * sc
+        qx, qy, qz = abs(lx - cx) - hx, abs(ly - cy) - hy, abs(lz - cz) - hz
+        outside = math.sqrt(max(qx, 0.0) ** 2 + max(qy, 0.0) ** 2 + max(qz, 0.0) ** 2)
+        d_palm = outside + min(max(qx, qy, qz), 0.0) - 8.0 * sc
+        ex, ey, ez = (lx + 45.0 * sc) / (24.0 * sc), (ly - 20.0 * sc) / (16.0 * sc), \
+            (lz + 8.0 * sc) / (11.0 * sc)
+        d_thenar = (math.sqrt(ex * ex + ey * ey + ez * ez) - 1.0) * 11.0 * sc
+        out = best
+        for b, k in ((d_palm, 5.0 * sc), (d_thenar, 5.0 * sc)):
+            h = min(max(0.5 + 0.5 * (b - out) / k, 0.0), 1.0)
+            out = b * (1 - h) + out * h - k * h * (1 - h)
+        return out
+
     def sdf(self, points_mm: np.ndarray, pose: HandPose) -> np.ndarray:
         """Signed distance (mm) of arm-frame points to the posed hand's surface."""
         local = (np.asarray(points_mm) - pose.position_mm) @ pose.rotation
@@ -251,6 +291,26 @@ class Hand:
         surface_z = z[np.argmax(d > 0)]
         local[2] = surface_z + offset_mm
         return local @ pose.rotation.T + pose.position_mm
+
+
+class _Lru(OrderedDict[tuple[Any, ...], Any]):
+    """A small least-recently-used cache (flexion changes smoothly in transitions, so the
+    keys would otherwise grow without bound over a long session)."""
+
+    def __init__(self, size: int) -> None:
+        super().__init__()
+        self.size = size
+
+    def get(self, key: tuple[Any, ...], default: Any = None) -> Any:
+        if key in self:
+            self.move_to_end(key)
+            return self[key]
+        return default
+
+    def __setitem__(self, key: tuple[Any, ...], value: Any) -> None:
+        super().__setitem__(key, value)
+        if len(self) > self.size:
+            self.popitem(last=False)
 
 
 def _smooth_min(d: np.ndarray, k: float) -> np.ndarray:

@@ -254,24 +254,35 @@ class Scene:
         hits = [self._ray_arm(o, d), self._ray_plane(o, d)]
         pose = self.pose(t)
         lo, hi = self.hand.bounds(pose, margin_mm=2.0)
-        s = 0.0
         best: float = min(hits)
-        for _ in range(64):
-            if s > min(best, max_mm):
-                break
-            p = o + s * d
-            if np.any(p < lo - 50) or np.any(p > hi + 50):
-                # outside the hand's box: jump to the box, or give up
-                s_box = _ray_box(o, d, lo, hi)
-                if s_box is None or s_box <= s:
+        s_box = _ray_box(o, d, lo, hi)
+        if s_box is not None and s_box < min(best, max_mm):
+            # sphere tracing with a floor on the step (a grazing ray would otherwise crawl),
+            # then bisection of the crossing: exact to 1 um, at most ~60 evaluations
+            s = s_box
+            prev = s
+            for _ in range(48):
+                if s > min(best, max_mm):
                     break
-                s = s_box + 1e-3
-                continue
-            dist = float(self.hand.sdf(p[None], pose)[0])
-            if dist < 0.01:
-                best = min(best, float(s))
-                break
-            s += max(dist, 0.01)
+                dist = self.hand.sdf_point(o + s * d, pose)
+                if dist < 0.0:
+                    a, b = prev, s
+                    for _ in range(9):  # 0.3 mm / 2^9: better than 1 um
+                        m = (a + b) / 2
+                        if self.hand.sdf_point(o + m * d, pose) < 0:
+                            b = m
+                        else:
+                            a = m
+                    best = min(best, float(b))
+                    break
+                if dist < 1e-3:
+                    best = min(best, float(s))
+                    break
+                prev = s
+                s += max(dist, 0.3)
+                p = o + s * d
+                if np.any(p < lo) or np.any(p > hi):
+                    break  # left the hand's box
         return best if best <= max_mm else float("inf")
 
     def _ray_arm(self, o: np.ndarray, d: np.ndarray) -> float:
