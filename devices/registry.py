@@ -36,6 +36,8 @@ BUILTIN: dict[str, str] = {
     "ild1402": "devices.ild1402.device:ILD1402",
     "trakstar": "devices.trakstar.device:TrakStar",
     "can": "devices.can.device:CanBus",
+    "tactarray": "devices.tactarray.device:TactArray",
+    "kinect-recording": "devices.kinect.recording:KinectRecording",
 }
 
 

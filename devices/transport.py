@@ -18,6 +18,9 @@ URL grammar (each scheme refuses options it does not know, listing the ones it a
 ``can://INTERFACE/CHANNEL?bitrate=500000``
     A python-can bus (socketcan, pcan, kvaser, vector, serial, virtual...), opened by the
     ``can`` plugin; its options are validated there.
+``udp://BIND_HOST:PORT?rcvbuf_bytes=1048576``
+    A UDP socket listening for datagrams (network bridges that send, such as the
+    ``tactarray`` bridge), opened by the plugin.
 """
 
 from __future__ import annotations
@@ -73,6 +76,7 @@ SCHEMES: dict[str, set[str] | None] = {
     "sim": None,
     "replay": _REPLAY_OPTIONS,
     "can": None,  # can://INTERFACE/CHANNEL?...: opened by the can plugin through python-can
+    "udp": {"rcvbuf_bytes"},  # udp://BIND_HOST:PORT: datagram bridges, opened by the plugin
 }
 
 _BARE_PATH = re.compile(r"^(/|\./|\.\./|COM\d+$|\\\\\.\\)")

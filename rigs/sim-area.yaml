@@ -1,5 +1,5 @@
 # Contact area validation (paper section 4.2, Table 3), on the virtual scene.
-# The pressure mat and the depth camera join this rig when their emulators land.
+# The depth camera joins this rig when its emulator lands.
 name: sim-area
 description: Contact area, depth camera against the pressure mat (paper Table 3), simulated
 session:
@@ -8,6 +8,10 @@ scene: {seed: 8}
 devices:
   - name: truth
     plugin: truth
+  - name: mat
+    plugin: tactarray
+    url: sim://tactarray?seed=8&link=tcp
+    settings: {rate_hz: 29.3, contact_threshold_kpa: 0.5}
 protocol:
   order: sequential
   blocks:
@@ -16,4 +20,4 @@ protocol:
     - {gesture: hold, label: "Holding", levels: [low, medium, high], repeats: 3, duration_s: 5, rest_s: 1}
     - {gesture: shake, label: "Shaking, irregular", repeats: 1, duration_s: 30}
 validation:
-  - {name: area, reference: truth, measured: truth, quantity: area}
+  - {name: mat-area, reference: truth, measured: mat, quantity: area}
