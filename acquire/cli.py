@@ -280,6 +280,52 @@ def cmd_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- import ---------------------------------------------------------------------------------
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from acquire.import_kinect import import_recording
+    from acquire.store import StoreError
+    from devices.kinect.mkv import KinectRecordingError
+
+    try:
+        r = import_recording(args.recording, args.out, keep_damaged=args.keep_damaged)
+    except (KinectRecordingError, FileExistsError, FileNotFoundError) as err:
+        _err(f"import: {err}")
+        return 2
+    except StoreError as err:
+        _err(f"import: {err}")
+        return 3
+    print(r.summary(), file=sys.stderr)
+    print(r.path)
+    return 0 if r.complete else 1
+
+
+def cmd_import_mat(args: argparse.Namespace) -> int:
+    from acquire.import_tactarray import import_csv
+    from devices.errors import TouchrigError
+
+    align: float | str = "auto" if args.offset is None else float(args.offset)
+    layout: dict[str, Any] = {}
+    for item in args.layout or []:
+        key, _, value = item.partition("=")
+        layout[key] = json.loads(value) if value[:1] in "[{0123456789-tf" else value
+    try:
+        rep = import_csv(args.export, args.session, args.out, layout or None,
+                         align=align,  # type: ignore[arg-type]
+                         device=args.device, reference=args.reference,
+                         quantity=args.quantity)
+    except FileExistsError:
+        _err(f"import-mat: {args.out} exists; give another --out (nothing is overwritten)")
+        return 2
+    except (TouchrigError, FileNotFoundError) as err:
+        _err(f"import-mat: {err}")
+        return 2
+    print(json.dumps(rep.as_dict(), indent=2, default=str), file=sys.stderr)
+    print(rep.out_path)
+    return 0
+
+
 # -- demo -----------------------------------------------------------------------------------
 
 
@@ -342,6 +388,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("session", help="broken .mcap file")
     p.add_argument("--out", help="output file (default: NAME.recovered.mcap)")
     p.set_defaults(func=cmd_recover)
+
+    p = sub.add_parser("import", help="import an Azure Kinect recording (.mkv) into a session "
+                       "file, without the SDK")
+    p.add_argument("recording", help="k4arecorder .mkv")
+    p.add_argument("--out", required=True, help="session file (or a folder) to write")
+    p.add_argument("--keep-damaged", action="store_true",
+                   help="also import frames from clusters that fail their CRC")
+    p.set_defaults(func=cmd_import)
+
+    p = sub.add_parser("import-mat", help="add a Chameleon TVR pressure-mat export to a "
+                       "session, aligned")
+    p.add_argument("export", help="the CSV export")
+    p.add_argument("--session", required=True, help="the session it belongs to (only read)")
+    p.add_argument("--out", required=True, help="the new session file")
+    p.add_argument("--offset", type=float,
+                   help="session time = export time + OFFSET s (default: find it by "
+                   "cross-correlation)")
+    p.add_argument("--reference", help="TOPIC:FIELD to align with (default: chosen)")
+    p.add_argument("--quantity", choices=["area", "force"], default="area")
+    p.add_argument("--device", default="mat", help="device name for the topics (mat)")
+    p.add_argument("--layout", action="append", metavar="KEY=VALUE",
+                   help="CSV layout field (header_rows=1, time_column=1, ...); repeatable")
+    p.set_defaults(func=cmd_import_mat)
 
     p = sub.add_parser("demo", help="record a short simulated session and describe it")
     p.add_argument("--out", default="sessions", help="output folder (default: sessions)")

@@ -429,7 +429,8 @@ def _check_plugins(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any
                     else:
                         yield issue
         url = dev.get("url")
-        if isinstance(url, str):
+        # file:// names a recording (kinect-recording), not a transport
+        if isinstance(url, str) and not url.startswith("file://"):
             try:
                 parsed = parse_url(url)
                 if parsed.scheme == "sim":

@@ -171,3 +171,29 @@ def test_open3d_imports_after_loading_the_wheel_libusb(env) -> None:
                        timeout=120)
     assert p.returncode == 0, p.stderr
     assert "libusb" in p.stdout.splitlines()[0]
+
+
+FIXTURE = REPO.parent / "shared" / "fixtures" / "azure-kinect" / "recording.mkv"
+
+
+def test_import_a_kinect_recording(env, tmp_path: Path) -> None:
+    if not FIXTURE.is_file():
+        pytest.skip(f"the Azure Kinect fixture is absent ({FIXTURE})")
+    p = run(["import", str(FIXTURE), "--out", str(tmp_path / "k.mcap")], env)
+    assert p.returncode == 0, p.stderr
+    out = Path(p.stdout.strip().splitlines()[-1])
+    doc = json.loads(run(["info", str(out), "--json"], env).stdout)
+    streams = {s["topic"]: s for s in doc["streams"]}
+    assert streams["/kinect/color"]["schema"] == "foxglove.CompressedImage"
+    assert streams["/kinect/depth"]["count"] == 1
+    assert streams["/kinect/calibration"]["count"] == 2
+    again = run(["import", str(FIXTURE), "--out", str(out)], env)
+    assert again.returncode == 2 and "exists" in again.stderr
+
+
+def test_import_refuses_a_file_that_is_not_a_recording(env, tmp_path: Path) -> None:
+    bad = tmp_path / "x.mkv"
+    bad.write_bytes(b"\x1a\x45\xdf\xa3 not really matroska")
+    p = run(["import", str(bad), "--out", str(tmp_path / "x.mcap")], env)
+    assert p.returncode == 2 and "x.mkv" in p.stderr
+    assert not (tmp_path / "x.mcap").exists()

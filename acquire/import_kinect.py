@@ -1,0 +1,268 @@
+"""Import an Azure Kinect recording (``k4arecorder`` MKV) into a touchrig session file.
+
+``touchrig import RECORDING.mkv --out SESSION.mcap`` calls :func:`import_recording`. The
+session file has the streams of the ``kinect-recording`` plugin under ``/<device>/``
+(``/kinect/color``, ``/kinect/depth``, ``/kinect/ir``, ``/kinect/imu``,
+``/kinect/calibration``; see :mod:`devices.kinect.recording`), the raw calibration JSON as the
+attachment ``<device>/calibration.json``, and metadata records ``touchrig``,
+``device/<device>``, ``kinect/source`` (the file and its configuration), ``kinect/import``
+(how the read went: counts, skipped frames, where the file broke) and ``session_summary``.
+
+Times:
+
+- ``publish_time`` is the device timestamp of the original file, in ns (``us * 1000``, as the
+  SDK gives it in microseconds); the IMU's is its accelerometer timestamp;
+- ``log_time`` = the recording's start on UTC + the message's time in the recording, i.e.
+  ``DateUTC_ns + (device_time_us - K4A_START_OFFSET_NS / 1000) * 1000``, where ``DateUTC`` is
+  the MKV's creation date (written by ``k4arecorder`` from the host clock, whole seconds). A
+  file without ``DateUTC`` is placed at the Unix epoch (``log_time`` is then the time since
+  the recording's start). The rule is written in the ``touchrig`` metadata record as
+  ``time_base``;
+- the payloads' own ``timestamp`` is the ``log_time``.
+
+A damaged or truncated recording is imported up to what is whole; :class:`ImportReport` and
+the ``kinect/import`` metadata say what was skipped and where the file broke.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import logging
+import platform
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from acquire import __version__
+from acquire.store import SessionWriter
+from devices.kinect.mkv import KinectRecording, ReadReport
+from devices.kinect.recording import STREAMS, recording_items, stream_specs
+
+log = logging.getLogger(__name__)
+
+__all__ = ["PLUGIN", "ImportReport", "import_recording", "log_time_anchor_ns"]
+
+#: Written as the channels' ``plugin``: the plugin that publishes the same streams live.
+PLUGIN = "kinect-recording"
+
+TIME_BASE = ("imported recording: log_time = the MKV's DateUTC (UTC, ns) + (device time - "
+             "K4A_START_OFFSET_NS) in ns (the Unix epoch when DateUTC is absent); "
+             "publish_time: the recording's device timestamp in ns (us * 1000; the IMU's is "
+             "its accelerometer timestamp); payload timestamp: log_time")
+
+
+@dataclass(frozen=True)
+class ImportReport:
+    """What :func:`import_recording` wrote.
+
+    Attributes
+    ----------
+    source
+        The recording.
+    path
+        The session file written.
+    messages
+        Messages written.
+    counts
+        Messages per stream.
+    read
+        How reading the recording went (:class:`devices.kinect.mkv.ReadReport`).
+    elapsed_s
+        Wall time of the import, s.
+    log_time_anchor_ns
+        UTC time of the recording's start used for ``log_time``, ns.
+    """
+
+    source: Path
+    path: Path
+    messages: int
+    counts: dict[str, int]
+    read: ReadReport
+    elapsed_s: float
+    log_time_anchor_ns: int
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        """True when the whole recording was read and nothing was skipped."""
+        return self.read.complete
+
+    def summary(self) -> str:
+        """One line for a terminal."""
+        got = ", ".join(f"{v} {k}" for k, v in self.counts.items())
+        line = f"{self.source} -> {self.path}: {self.messages} messages ({got}) in " \
+               f"{self.elapsed_s:.2f} s"
+        if not self.complete:
+            line += f"; INCOMPLETE: {self.read.summary()}"
+        return line
+
+
+def log_time_anchor_ns(creation_time_utc: str) -> int:
+    """``DateUTC`` of the recording as ns since the Unix epoch (0 when absent or unreadable)."""
+    if not creation_time_utc:
+        return 0
+    text = creation_time_utc.strip().replace("Z", "+00:00")
+    try:
+        when = dt.datetime.fromisoformat(text)
+    except ValueError:
+        log.warning("creation_time %r is not ISO 8601; log_time starts at the epoch",
+                    creation_time_utc)
+        return 0
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=dt.UTC)
+    delta = when - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
+    return (delta.days * 86_400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1000
+
+
+def _resolve_out(mkv: Path, out: Path) -> Path:
+    if out.is_dir():
+        out = out / (mkv.stem + ".mcap")
+    if out.exists():
+        raise FileExistsError(
+            f"{out} exists; nothing is overwritten (setting: --out). Choose another --out or "
+            "delete the file")
+    if not out.parent.is_dir():
+        raise FileNotFoundError(
+            f"folder {out.parent} does not exist (setting: --out). Create it or choose "
+            "another --out")
+    return out
+
+
+def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str = "kinect",
+                     streams: tuple[str, ...] = STREAMS, compression: str = "zstd",
+                     chunk_mb: float = 4.0, keep_damaged: bool = False,
+                     verify_crc: bool = True,
+                     calibration_json: bytes | str | Path | None = None) -> ImportReport:
+    """Write an Azure Kinect recording into a new session file.
+
+    Parameters
+    ----------
+    mkv_path
+        The ``k4arecorder`` ``.mkv``.
+    out_path
+        The session file to create (``.mcap``), or an existing folder (the file is then
+        ``<folder>/<recording stem>.mcap``). Nothing is overwritten.
+    device
+        The device name: topics are ``/<device>/<stream>``.
+    streams
+        Which of ``color``, ``depth``, ``ir``, ``imu``, ``calibration`` to write (those the
+        file has).
+    compression
+        ``zstd``, ``lz4`` or ``none``.
+    chunk_mb
+        MCAP chunk size, MiB.
+    keep_damaged
+        Also write frames from clusters that fail their CRC-32.
+    verify_crc
+        Check the recording's CRC-32 elements.
+    calibration_json
+        The device's calibration when the recording has none (bytes, text or a path).
+
+    Returns
+    -------
+    ImportReport
+        Its ``path`` is the file written.
+
+    Raises
+    ------
+    devices.kinect.mkv.KinectRecordingError
+        The recording is missing, not an MKV, not from an Azure Kinect or has no calibration;
+        nothing is written.
+    FileExistsError, FileNotFoundError
+        ``out_path`` exists, or its folder does not.
+    acquire.store.StoreError
+        Writing the session file failed (a full disk); what was flushed stays readable.
+    """
+    t_start = time.perf_counter()
+    src = Path(mkv_path)
+    rec = KinectRecording(src, calibration_json=calibration_json, verify_crc=verify_crc,
+                          keep_damaged=keep_damaged)
+    info = rec.info
+    out = _resolve_out(src, Path(out_path))
+    anchor_ns = log_time_anchor_ns(info.creation_time_utc)
+    start_us = info.start_offset_us
+    wanted = [s for s in streams if s == "calibration" or s in info.tracks]
+    specs = stream_specs(info, device=device, streams=wanted)
+    counts = {s.name: 0 for s in specs}
+    n = 0
+    with SessionWriter(out, chunk_size_bytes=int(chunk_mb * 2**20), compression=compression,
+                       library=f"touchrig {__version__} import") as w:
+        w.add_metadata("touchrig", {
+            "version": __version__,
+            "host": socket.gethostname(),
+            "platform": platform.platform(),
+            "python": sys.version.split()[0],
+            "started_utc": dt.datetime.now(dt.UTC).isoformat(),
+            "utc_anchor_ns": str(anchor_ns),
+            "time_base": TIME_BASE,
+            "imported_from": str(src),
+        })
+        stat = src.stat()
+        w.add_metadata("kinect/source", {
+            **info.as_metadata(),
+            "file_mtime_utc": dt.datetime.fromtimestamp(stat.st_mtime, dt.UTC).isoformat(),
+            "log_time_anchor": "DateUTC" if anchor_ns else "none (Unix epoch)"})
+        w.add_metadata(f"device/{device}", {
+            "plugin": PLUGIN, "url": src.resolve().as_uri(),
+            "settings": json.dumps({"streams": wanted}),
+            "streams": json.dumps([s.name for s in specs]),
+        })
+        w.add_attachment(f"{device}/calibration.json", rec.calibration_json,
+                         media_type="application/json", log_time_ns=anchor_ns)
+        w.add_metadata("kinect/calibration", {
+            k: json.dumps(v) for k, v in rec.calibration().summary().items()})
+        ids = {s.name: w.add_stream(device, PLUGIN, s) for s in specs}
+        schemas = {s.name: s.schema for s in specs}
+        write = w.write
+        for item in recording_items(rec, device=device, streams=wanted):
+            log_ns = anchor_ns + (item.device_time_us - start_us) * 1000
+            data = schemas[item.stream].encode(item.payload, log_ns, item.frame_id)
+            write(ids[item.stream], data, log_time_ns=log_ns,
+                  publish_time_ns=item.device_time_us * 1000, sequence=item.seq)
+            counts[item.stream] += 1
+            n += 1
+        report = rec.report
+        w.add_metadata("kinect/import", {**report.as_metadata(),
+                                         "keep_damaged": str(keep_damaged).lower(),
+                                         "verify_crc": str(verify_crc).lower()})
+        w.add_metadata("session_summary", {
+            "stopped_by": "end of recording" if report.finished else "import stopped",
+            "elapsed_s": f"{time.perf_counter() - t_start:.3f}",
+            "failures": json.dumps(report.problems),
+            "devices": json.dumps([{"device": device, "plugin": PLUGIN, "streams": counts,
+                                    "complete": report.complete}]),
+        })
+    result = ImportReport(src, out, n, counts, report, time.perf_counter() - t_start,
+                          anchor_ns, list(report.problems))
+    (log.info if result.complete else log.warning)("%s", result.summary())
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m acquire.import_kinect RECORDING.mkv OUT.mcap`` (until the CLI has it)."""
+    import argparse
+
+    from devices.kinect.mkv import KinectRecordingError
+
+    p = argparse.ArgumentParser(prog="python -m acquire.import_kinect",
+                                description="Import an Azure Kinect recording")
+    p.add_argument("recording")
+    p.add_argument("--out", required=True)
+    p.add_argument("--keep-damaged", action="store_true")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    try:
+        r = import_recording(args.recording, args.out, keep_damaged=args.keep_damaged)
+    except (KinectRecordingError, FileExistsError, FileNotFoundError) as err:
+        sys.stderr.write(f"touchrig import: {err}\n")
+        return 2
+    sys.stdout.write(f"{r.summary()}\n{r.path}\n")
+    return 0 if r.complete else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
+

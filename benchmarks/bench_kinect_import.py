@@ -1,0 +1,198 @@
+"""Azure Kinect MKV import speed, in times real time, beside its floor in the same run.
+
+For each recording it times, best of ``--best-of`` runs of ``--repeat`` passes each:
+
+- ``PyAV demux (floor)``: ``av.open`` and every packet's bytes, nothing else: the least any
+  PyAV-based reader can cost;
+- ``reader``: :class:`devices.kinect.mkv.KinectRecording` ``frames()``: demux, the structure
+  and CRC-32 check, depth and IR to uint16, IMU parsing;
+- ``import``: :func:`acquire.import_kinect.import_recording` to a session file in a
+  temporary folder (reader, protobuf/JSON encoding, MCAP chunks), with zstd chunks (the
+  default, as sessions) and with lz4.
+
+"x real time" is the recording's length over the wall time of one pass; "per CPU s" over this
+process's CPU time, which moves less on a shared machine. Two recordings:
+
+- the fixture (``shared/fixtures/azure-kinect/recording.mkv``): 0.464 s with one capture and
+  one IMU sample, so fixed costs (opening, calibration, metadata) dominate;
+- ``--seconds`` of a 30 fps recording built from the fixture's own capture (its JPEG bytes,
+  depth and IR images, varied per frame, K4A tags and calibration; no IMU track, which
+  FFmpeg cannot write): what a real NFOV unbinned + 720p MJPG recording costs per second.
+
+Run: ``python benchmarks/bench_kinect_import.py [--repeat 5] [--seconds 3]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fractions
+import tempfile
+import time
+import zlib
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from acquire.import_kinect import import_recording
+from devices.kinect.mkv import open_recording
+
+FIXTURE = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "azure-kinect" \
+    / "recording.mkv"
+
+
+def demux_only(path: Path) -> int:
+    import av
+
+    n = 0
+    with av.open(str(path)) as c:
+        for p in c.demux():
+            n += len(bytes(p))
+    return n
+
+
+def reader_only(path: Path) -> int:
+    rec = open_recording(path)
+    return sum(1 for _ in rec.frames())
+
+
+def best_time(fn: Callable[[], object], repeat: int, best_of: int) -> tuple[float, float]:
+    """(wall s, CPU s of this process) per pass, each the best of ``best_of`` runs."""
+    wall = cpu = float("inf")
+    for _ in range(best_of):
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(repeat):
+            fn()
+        wall = min(wall, (time.perf_counter() - t0) / repeat)
+        cpu = min(cpu, (time.process_time() - c0) / repeat)
+    return wall, cpu
+
+
+def _vint_at(data: bytearray, pos: int) -> tuple[int, int]:
+    first = data[pos]
+    length = 9 - first.bit_length()
+    value = first & ((0x80 >> (length - 1)) - 1)
+    for b in data[pos + 1:pos + length]:
+        value = (value << 8) | b
+    return value, length
+
+
+def _give_b16g(path: Path) -> None:
+    """FFmpeg writes 16-bit raw tracks without a FourCC; give them k4arecorder's ``b16g``."""
+    data = bytearray(path.read_bytes())
+    pos = 0
+    while True:
+        pos = data.find(b"\x16\x54\xae\x6b", pos + 1)
+        if data[pos - 3:pos - 1] != b"\x53\xab":
+            break
+    size, sl = _vint_at(data, pos + 4)
+    start, end = pos + 4 + sl, pos + 4 + sl + size
+    p = start
+    while (i := data.find(b"\x63\xa2", p, end)) >= 0:
+        csize, cl = _vint_at(data, i + 2)
+        bmp = i + 2 + cl
+        if csize >= 40 and data[bmp + 14:bmp + 16] == b"\x10\x00":
+            data[bmp + 16:bmp + 20] = b"b16g"
+        p = bmp + csize
+    if data[start] == 0xBF:
+        data[start + 2:start + 6] = zlib.crc32(bytes(data[start + 6:end])).to_bytes(4, "little")
+    path.write_bytes(bytes(data))
+
+
+def build_30fps(src: Path, out: Path, seconds: float) -> Path:
+    """A 30 fps MJPG 720p + NFOV unbinned recording made of the fixture's capture."""
+    import av
+
+    rec = open_recording(src)
+    cap = next(rec.captures())
+    assert cap.color is not None and cap.depth is not None and cap.ir is not None
+    c = av.open(str(out), "w", format="matroska", options={"allow_raw_vfw": "1"})
+    c.metadata["K4A_START_OFFSET_NS"] = str(rec.info.start_offset_us * 1000)
+    c.metadata["K4A_DEPTH_DELAY_NS"] = "0"
+    c.metadata["K4A_WIRED_SYNC_MODE"] = "STANDALONE"
+    color = c.add_stream("mjpeg", rate=30)
+    color.width, color.height, color.pix_fmt = 1280, 720, "yuvj422p"
+    color.metadata.update({"title": "COLOR", "K4A_COLOR_MODE": "MJPG_720P"})
+    tracks = [("color", color)]
+    for name in ("DEPTH", "IR"):
+        s = c.add_stream("rawvideo", rate=30)
+        s.width, s.height, s.pix_fmt = 640, 576, "gray16be"
+        s.metadata["title"] = name
+        s.metadata[f"K4A_{name}_MODE"] = "NFOV_UNBINNED" if name == "DEPTH" else "ACTIVE"
+        tracks.append((name.lower(), s))
+    c.add_attachment("calibration.json", "application/octet-stream", rec.calibration_json)
+    rng = np.random.default_rng(0)
+    tb = fractions.Fraction(1, 1000)
+    for i in range(round(seconds * 30)):
+        t_ms = round(i * 1000 / 30)
+        noise = rng.integers(0, 3, size=cap.depth.depth_mm.shape, dtype=np.uint16)
+        payloads = {"color": cap.color.data,
+                    "depth": (cap.depth.depth_mm + noise * (cap.depth.depth_mm > 0))
+                    .astype(">u2").tobytes(),
+                    "ir": (cap.ir.ir_counts // 2 + noise).astype(">u2").tobytes()}
+        for kind, s in tracks:
+            pkt = av.Packet(payloads[kind])
+            pkt.stream = s
+            pkt.time_base = tb
+            pkt.pts = pkt.dts = t_ms
+            c.mux(pkt)
+    c.close()
+    _give_b16g(out)
+    return out
+
+
+def bench(label: str, path: Path, repeat: int, best_of: int, tmp: Path) -> list[str]:
+    rec = open_recording(path)
+    length_s = rec.info.length_us / 1e6
+    if length_s <= 0:
+        raise SystemExit(f"{path}: no length")
+    size_mb = path.stat().st_size / 1e6
+    n = [0]
+
+    def do_import(compression: str) -> None:
+        n[0] += 1
+        out = tmp / f"{n[0]}.mcap"
+        import_recording(path, out, compression=compression)
+        out.unlink()
+
+    rows = []
+    floor, floor_cpu = best_time(lambda: demux_only(path), repeat, best_of)
+    for name, fn in (("PyAV demux (floor)", lambda: demux_only(path)),
+                     ("reader", lambda: reader_only(path)),
+                     ("import, zstd (default)", lambda: do_import("zstd")),
+                     ("import, lz4", lambda: do_import("lz4"))):
+        t, c = (floor, floor_cpu) if name.startswith("PyAV") else best_time(fn, repeat,
+                                                                            best_of)
+        rows.append(f"| {label} | {name} | {t * 1000:.1f} | {length_s / t:.1f} | "
+                    f"{length_s / c:.1f} | {size_mb / t:.0f} | {t / floor:.2f} |")
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mkv", type=Path, default=FIXTURE)
+    ap.add_argument("--repeat", type=int, default=5, help="passes per timing")
+    ap.add_argument("--best-of", type=int, default=3)
+    ap.add_argument("--seconds", type=float, default=3.0,
+                    help="length of the 30 fps recording built from the fixture (0: none)")
+    args = ap.parse_args()
+    if not args.mkv.is_file():
+        raise SystemExit(f"{args.mkv} does not exist; give --mkv RECORDING.mkv")
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        print(f"Azure Kinect import, best of {args.best_of} x {args.repeat} passes")
+        print("| recording | run | ms per pass | x real time | x real time per CPU s | "
+              "MB/s of MKV | time vs floor |")
+        print("|---|---|---:|---:|---:|---:|---:|")
+        for row in bench("fixture (0.464 s, 1 capture)", args.mkv, args.repeat,
+                         args.best_of, tmp):
+            print(row)
+        if args.seconds > 0:
+            long = build_30fps(args.mkv, tmp / "30fps.mkv", args.seconds)
+            label = f"30 fps, {args.seconds:g} s ({long.stat().st_size / 1e6:.0f} MB)"
+            for row in bench(label, long, max(1, args.repeat // 5), args.best_of, tmp):
+                print(row)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,44 @@
+"""Azure Kinect recordings without the Azure Kinect SDK.
+
+- :mod:`devices.kinect.mkv` reads a ``k4arecorder`` MKV with PyAV: the colour track as the
+  bytes recorded (MJPG, NV12, YUY2), the ``b16g`` depth and IR tracks as uint16, the IMU track,
+  the ``calibration.json`` attachment and the ``K4A_*`` tags, with device timestamps as the SDK
+  gives them; it checks the file's structure and CRC-32 elements and reports where a damaged
+  or truncated file breaks instead of failing.
+- :mod:`devices.kinect.calibration` is the Brown-Conrady geometry of the calibration JSON in
+  numpy: pixel and depth to 3-D point, point to pixel, depth registered to colour and colour to
+  depth (the SDK's transformation engine fails on a headless machine; this does not need it).
+- :mod:`devices.kinect.recording` is the ``kinect-recording`` device plugin: a recording played
+  as the camera of a rig. Its class is ``devices.kinect.recording.KinectRecording`` (the
+  registry's name); ``KinectRecording`` here is the file reader of :mod:`devices.kinect.mkv`.
+"""
+
+from devices.kinect.calibration import CameraIntrinsics, Extrinsics, KinectCalibration
+from devices.kinect.mkv import (
+    Capture,
+    ColorFrame,
+    DepthFrame,
+    ImuSample,
+    IrFrame,
+    KinectRecording,
+    KinectRecordingError,
+    ReadReport,
+    RecordingInfo,
+    open_recording,
+)
+
+__all__ = [
+    "CameraIntrinsics",
+    "Capture",
+    "ColorFrame",
+    "DepthFrame",
+    "Extrinsics",
+    "ImuSample",
+    "IrFrame",
+    "KinectCalibration",
+    "KinectRecording",
+    "KinectRecordingError",
+    "ReadReport",
+    "RecordingInfo",
+    "open_recording",
+]

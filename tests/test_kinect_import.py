@@ -1,0 +1,314 @@
+"""Recording -> session file (``acquire.import_kinect``) and the ``kinect-recording`` plugin."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from acquire.import_kinect import import_recording, log_time_anchor_ns
+from devices import registry
+from devices.errors import DeviceError
+from devices.kinect.mkv import KinectRecordingError, open_recording
+from processing.load import read_messages, scan
+from tests.device_contract import DeviceContract
+from tests.test_kinect_calibration import made_up_json
+from tests.test_kinect_mkv import make_k4a_mkv
+
+FIXTURE = (Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "azure-kinect"
+           / "recording.mkv")
+TARGET = "devices.kinect.recording:KinectRecording"
+#: The fixture's DateUTC, 2020-08-31T15:20:37Z, in ns since the epoch.
+FIXTURE_START_NS = 1_598_887_237_000_000_000
+
+
+@pytest.fixture(scope="module")
+def fixture_path() -> Path:
+    if not FIXTURE.is_file():
+        pytest.skip(f"the Azure Kinect fixture {FIXTURE} is absent")
+    return FIXTURE
+
+
+@pytest.fixture
+def registered(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The plugin under its registry name (the built-in table line lands with the CLI)."""
+    monkeypatch.setitem(registry.BUILTIN, "kinect-recording", TARGET)
+
+
+@pytest.fixture(scope="module")
+def imported(fixture_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("import") / "session.mcap"
+    report = import_recording(fixture_path, out)
+    assert report.path == out and report.complete
+    assert report.messages == 6
+    return out
+
+
+# -- the importer ---------------------------------------------------------------------------------
+
+
+def test_the_session_file_has_every_stream_under_its_schema(imported: Path) -> None:
+    s = scan(imported)
+    assert s.finalized and s.truncated_at is None
+    streams = {st.topic: st for st in s.streams}
+    assert {t: st.schema for t, st in streams.items()} == {
+        "/kinect/color": "foxglove.CompressedImage",
+        "/kinect/depth": "foxglove.RawImage",
+        "/kinect/ir": "foxglove.RawImage",
+        "/kinect/imu": "touchrig.KinectImu",
+        "/kinect/calibration": "foxglove.CameraCalibration",
+    }
+    assert {t: st.count for t, st in streams.items()} == {
+        "/kinect/color": 1, "/kinect/depth": 1, "/kinect/ir": 1, "/kinect/imu": 1,
+        "/kinect/calibration": 2}
+    assert streams["/kinect/depth"].nominal_rate_hz == 5.0
+    assert s.duration_s == pytest.approx(0.463945)  # IMU at the start, the capture at its end
+    assert s.attachments == ["kinect/calibration.json"]
+    src = s.metadata["kinect/source"]
+    assert src["start_offset_us"] == "336277" and src["length_us"] == "463945"
+    assert src["color_format"] == "MJPG" and src["depth_mode"] == "NFOV_UNBINNED"
+    assert src["serial_number"] == "001514394512"
+    assert s.metadata["kinect/import"]["complete"] == "true"
+    assert "DateUTC" in s.metadata["touchrig"]["time_base"]
+    assert s.metadata["device/kinect"]["plugin"] == "kinect-recording"
+
+
+def test_payloads_are_the_recorded_data_with_device_time_as_publish_time(
+        imported: Path, fixture_path: Path) -> None:
+    rec = open_recording(fixture_path)
+    cap = next(rec.captures())
+    assert cap.color is not None and cap.depth is not None and cap.ir is not None
+    msgs = {}
+    for m in read_messages(imported):
+        msgs.setdefault(m.topic, []).append(m)
+    (color,) = msgs["/kinect/color"]
+    assert color.message.format == "jpeg" and color.message.frame_id == "kinect_color"
+    assert color.message.data == cap.color.data  # the JPEG as recorded, not re-encoded
+    assert color.publish_time_ns == 800_222_000
+    assert color.log_time_ns == FIXTURE_START_NS + 463_945_000
+    assert color.message.timestamp.ToNanoseconds() == color.log_time_ns
+    assert color.sequence == 2  # frame index: 463945 us / 200000 us
+    (depth,) = msgs["/kinect/depth"]
+    d = depth.message
+    assert (d.width, d.height, d.encoding, d.step) == (640, 576, "16UC1", 1280)
+    assert np.array_equal(np.frombuffer(d.data, "<u2").reshape(576, 640), cap.depth.depth_mm)
+    assert d.frame_id == "kinect_depth" and depth.publish_time_ns == 800_222_000
+    (ir,) = msgs["/kinect/ir"]
+    assert np.array_equal(np.frombuffer(ir.message.data, "<u2").reshape(576, 640),
+                          cap.ir.ir_counts)
+    (imu,) = msgs["/kinect/imu"]
+    assert imu.message["acc_time_us"] == 336277 and imu.publish_time_ns == 336_277_000
+    assert imu.log_time_ns == FIXTURE_START_NS
+    assert imu.message["acc_mps2"] == pytest.approx([-2.888193, -0.193805, -9.437137],
+                                                    abs=1e-6)
+    assert imu.message["temperature_c"] is None
+    cals = {m.message.frame_id: m.message for m in msgs["/kinect/calibration"]}
+    assert set(cals) == {"kinect_depth", "kinect_color"}
+    assert (cals["kinect_depth"].width, cals["kinect_depth"].height) == (640, 576)
+    k_depth, k_color = list(cals["kinect_depth"].K), list(cals["kinect_color"].K)
+    assert (k_depth[0], k_color[2]) == pytest.approx((504.6076, 639.3043), abs=1e-4)
+    assert cals["kinect_color"].distortion_model == "rational_polynomial"
+
+
+def test_the_raw_calibration_json_is_attached(imported: Path, fixture_path: Path) -> None:
+    from mcap.records import Attachment
+
+    from processing.load import iter_records
+
+    (att,) = [r for r in iter_records(imported) if isinstance(r, Attachment)]
+    assert att.name == "kinect/calibration.json" and att.media_type == "application/json"
+    assert att.data == open_recording(fixture_path).calibration_json
+
+
+def test_log_time_anchor_is_the_recordings_utc_start() -> None:
+    assert log_time_anchor_ns("2020-08-31T15:20:37.000000Z") == FIXTURE_START_NS
+    assert log_time_anchor_ns("2020-08-31T17:20:37+02:00") == FIXTURE_START_NS
+    assert log_time_anchor_ns("") == 0 and log_time_anchor_ns("yesterday") == 0
+    when = dt.datetime(2024, 1, 2, 3, 4, 5, 678901, tzinfo=dt.UTC)
+    assert log_time_anchor_ns(when.isoformat()) == int(when.timestamp()) * 10**9 + 678901000
+
+
+def test_nothing_is_overwritten_and_a_folder_gets_the_recordings_name(
+        fixture_path: Path, tmp_path: Path) -> None:
+    target = tmp_path / "taken.mcap"
+    target.write_bytes(b"precious")
+    with pytest.raises(FileExistsError, match="taken.mcap exists"):
+        import_recording(fixture_path, target)
+    assert target.read_bytes() == b"precious"
+    report = import_recording(fixture_path, tmp_path)
+    assert report.path == tmp_path / "recording.mcap" and report.path.is_file()
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        import_recording(fixture_path, tmp_path / "no" / "such.mcap")
+
+
+def test_a_truncated_recording_imports_what_is_whole(fixture_path: Path,
+                                                     tmp_path: Path) -> None:
+    data = fixture_path.read_bytes()
+    cut = tmp_path / "cut.mkv"
+    cut.write_bytes(data[:1_000_000])  # inside the IR block
+    report = import_recording(cut, tmp_path / "cut.mcap")
+    assert not report.complete
+    assert report.counts == {"color": 1, "depth": 1, "ir": 0, "imu": 1, "calibration": 2}
+    s = scan(report.path)
+    assert s.finalized
+    meta = s.metadata["kinect/import"]
+    assert meta["complete"] == "false" and int(meta["broken_at_byte"]) < 1_000_000
+    assert "IR block" in meta["problems"]
+    assert "INCOMPLETE" in report.summary()
+
+
+def test_a_foreign_file_writes_nothing(tmp_path: Path) -> None:
+    src = make_k4a_mkv(tmp_path / "other.mkv", k4a_tags=False, frames=1)
+    out = tmp_path / "other.mcap"
+    with pytest.raises(KinectRecordingError, match="other.mkv"):
+        import_recording(src, out)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("color", "encoding", "step"), [("yuyv422", "yuyv", 2560),
+                                                         ("nv12", "rgb8", 3840)])
+def test_raw_colour_recordings_import_as_raw_images(tmp_path: Path, color: str, encoding: str,
+                                                    step: int) -> None:
+    src = make_k4a_mkv(tmp_path / f"{color}.mkv", color=color, frames=2,
+                       calibration=json.dumps(made_up_json()).encode())
+    report = import_recording(src, tmp_path / f"{color}.mcap", device="cam")
+    assert report.complete, report.summary()
+    msgs = list(read_messages(report.path, ["/cam/color"]))
+    assert [m.schema_name for m in msgs] == ["foxglove.RawImage"] * 2
+    img = msgs[1].message
+    assert (img.width, img.height, img.encoding, img.step) == (1280, 720, encoding, step)
+    assert len(img.data) == step * 720
+    if encoding == "rgb8":  # converted from NV12: the colour survives
+        rgb = np.frombuffer(img.data, np.uint8).reshape(720, 1280, 3)
+        assert abs(int(rgb[..., 0].mean()) - 40) <= 6 and abs(int(rgb[..., 1].mean()) - 128) <= 6
+    assert [m.publish_time_ns for m in msgs] == [1_000_000_000, 1_033_000_000]
+
+
+# -- the plugin -----------------------------------------------------------------------------------
+
+
+class TestKinectRecordingContract(DeviceContract):
+    """The shared device contract, on the fixture played as fast as possible and looping."""
+
+    PLUGIN = "kinect-recording"
+    URL = str(FIXTURE)
+    SETTINGS = {"speed": 0, "loop": True}
+    READ_S = 1.0
+
+    @pytest.fixture(autouse=True)
+    def _plugin(self, registered: None, fixture_path: Path) -> None:
+        return None
+
+
+def _plugin_cls(registered: None) -> type:
+    return registry.get_plugin("kinect-recording")
+
+
+def _read_until_idle(dev: object, limit: int = 100, timeout_s: float = 0.3) -> list:
+    out = []
+    while len(out) < limit and (s := dev.read(timeout_s)) is not None:  # type: ignore[attr-defined]
+        out.append(s)
+    return out
+
+
+@pytest.mark.parametrize("speed", [1.0, 4.0])
+def test_playback_is_paced_by_device_time(registered: None, fixture_path: Path,
+                                          speed: float) -> None:
+    cls = _plugin_cls(registered)
+    with cls("cam", fixture_path.as_uri(), {"speed": speed}) as dev:
+        dev.start()
+        samples = _read_until_idle(dev, limit=6, timeout_s=1.0)
+    by = {s.stream: s for s in samples}
+    assert [s.stream for s in samples] == ["calibration", "calibration", "imu", "color",
+                                           "depth", "ir"]
+    assert by["color"].device_time_ns == 800_222_000 and by["imu"].device_time_ns == 336_277_000
+    wall_s = (by["color"].host_time_ns - by["imu"].host_time_ns) / 1e9
+    assert wall_s == pytest.approx(0.463945 / speed, abs=0.04)
+
+
+def test_looping_keeps_device_time_and_frame_indices_increasing(registered: None,
+                                                                fixture_path: Path) -> None:
+    cls = _plugin_cls(registered)
+    with cls("cam", str(fixture_path), {"speed": 0, "loop": True}) as dev:
+        dev.start()
+        samples = _read_until_idle(dev, limit=3 * 4 + 2)
+    color = [s for s in samples if s.stream == "color"]
+    span_us = 463945 + 200000  # length + one frame period
+    assert [s.device_time_ns for s in color] == [(800222 + k * span_us) * 1000
+                                                 for k in range(3)]
+    assert [s.seq for s in color] == [2, 6, 9]  # round(track time / 200 ms)
+    assert [s.seq for s in samples if s.stream == "imu"] == [0, 1, 2]
+    assert sum(s.stream == "calibration" for s in samples) == 2  # once, not per pass
+
+
+def test_the_end_and_damage_of_a_recording_are_device_events(registered: None,
+                                                             fixture_path: Path,
+                                                             tmp_path: Path) -> None:
+    cut = tmp_path / "cut.mkv"
+    cut.write_bytes(fixture_path.read_bytes()[:500_000])
+    cls = _plugin_cls(registered)
+    with cls("cam", str(cut), {"speed": 0}) as dev:
+        dev.start()
+        samples = _read_until_idle(dev)
+        events = dev.pop_events()
+        assert dev.read(0.05) is None  # stays at the end
+        assert dev.pop_events() == []
+    assert [s.stream for s in samples] == ["calibration", "calibration", "imu", "color"]
+    kinds = [e["kind"] for e in events]
+    assert kinds == ["recording_damaged", "recording_end"]
+    assert "DEPTH block" in events[0]["report"] and str(cut) in events[0]["report"]
+    assert dev.calibration_files()["calibration.json"].startswith(b"{")
+
+
+def test_bad_urls_and_streams_are_refused(registered: None, fixture_path: Path,
+                                          tmp_path: Path) -> None:
+    cls = _plugin_cls(registered)
+    with pytest.raises(DeviceError, match="no options"):
+        cls("cam", fixture_path.as_uri() + "?speed=2")
+    with pytest.raises(DeviceError, match="not a recording path"):
+        cls("cam", "tcp://127.0.0.1:5000")
+    with pytest.raises(DeviceError, match="needs the recording's path"):
+        cls("cam", None)
+    dev = cls("cam", str(fixture_path), {"streams": ["depth", "calibration"]})
+    assert [s.name for s in dev.describe()] == ["depth", "calibration"]
+    no_imu = make_k4a_mkv(tmp_path / "no_imu.mkv", frames=1,
+                          calibration=json.dumps(made_up_json()).encode())
+    with pytest.raises(DeviceError, match="no imu track") as info:
+        cls("cam", str(no_imu)).describe()
+    assert "settings.streams" in str(info.value)
+
+
+def test_a_rig_records_the_recording_as_its_camera(registered: None, fixture_path: Path,
+                                                   tmp_path: Path) -> None:
+    from acquire.config import parse_rig
+    from acquire.session import Session
+
+    rig = parse_rig(textwrap.dedent(f"""
+        name: replayed
+        session: {{flush_interval_s: 0.2}}
+        devices:
+          - name: cam
+            plugin: kinect-recording
+            url: {fixture_path}
+            settings: {{speed: 2.0}}
+        protocol:
+          blocks:
+            - {{gesture: tap, levels: [low], repeats: 1, duration_s: 0.7}}
+    """))
+    t0 = time.monotonic()
+    res = Session(rig, out_dir=tmp_path, auto=True).run()
+    assert res.ok, res
+    assert time.monotonic() - t0 < 10
+    s = scan(res.path)
+    counts = {st.topic: st.count for st in s.streams}
+    assert counts["/cam/color"] == counts["/cam/depth"] == counts["/cam/ir"] == 1
+    assert counts["/cam/calibration"] == 2 and counts["/cam/imu"] == 1
+    assert "cam/calibration.json" in s.attachments
+    assert any(e["kind"] == "recording_end" and e.get("device") == "cam" for e in s.events)
+    (color,) = read_messages(res.path, ["/cam/color"])
+    assert color.publish_time_ns == 800_222_000

@@ -1,0 +1,518 @@
+"""Azure Kinect MKV reader: equal to the SDK's decode of the real recording, and robust to
+truncated, damaged and foreign files.
+
+The SDK reference values below were produced by libk4arecord through ``pyk4a-bundle`` 1.5.0.1
+(``PyK4APlayback``) on the fixture, in a throwaway virtual environment; the suite does not need
+the SDK. The configuration, timestamps, sizes and intrinsics are also in the fixture's README.
+"""
+
+from __future__ import annotations
+
+import fractions
+import hashlib
+import json
+import math
+import random
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from devices.kinect.mkv import (
+    IMU_RECORD,
+    ColorFrame,
+    DepthFrame,
+    ImuSample,
+    IrFrame,
+    KinectRecording,
+    KinectRecordingError,
+    open_recording,
+    parse_imu_block,
+)
+from tests.test_kinect_calibration import made_up_json
+
+FIXTURE = (Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "azure-kinect"
+           / "recording.mkv")
+
+#: What libk4arecord (pyk4a-bundle 1.5.0.1) decodes from the fixture.
+SDK = {
+    "start_offset_us": 336277,
+    "length_us": 463945,
+    "capture_device_time_us": 800222,
+    "color_bytes": 217095,
+    "color_sha256": "17d40c3d8495c985dc4621f344160d6cf88f42224f23557a9f07859f3a90feb0",
+    # sha256 of the uint16 images as little-endian bytes
+    "depth_sha256": "912df5eb8893c54b6d82443224a5e1d35c3098b080f00d58ad953ca311113793",
+    "ir_sha256": "b622982a8f33733e0a7c4cfe5b2a0719472a293c6ec6911aa928e87713a00b73",
+    "depth_sum": 380924829,
+    "depth_at_288_320": 1939,
+    "ir_sum": 1041828584,
+    "imu": {"acc_timestamp": 336277, "gyro_timestamp": 336277,
+            "acc_sample": (-2.888193130493164, -0.19380511343479156, -9.43713665008545),
+            "gyro_sample": (-0.0010146003914996982, -0.0019477708265185356,
+                            0.00602347869426012)},
+}
+
+
+@pytest.fixture(scope="module")
+def fixture_path() -> Path:
+    if not FIXTURE.is_file():
+        pytest.skip(f"the Azure Kinect fixture {FIXTURE} is absent (shared/ is not laid out "
+                    "beside the repository)")
+    return FIXTURE
+
+
+@pytest.fixture(scope="module")
+def fixture_bytes(fixture_path: Path) -> bytes:
+    return fixture_path.read_bytes()
+
+
+@pytest.fixture(scope="module")
+def rec(fixture_path: Path) -> KinectRecording:
+    return open_recording(fixture_path)
+
+
+@pytest.fixture(scope="module")
+def frames(rec: KinectRecording) -> dict[str, list]:
+    out: dict[str, list] = {"color": [], "depth": [], "ir": [], "imu": []}
+    for f in rec.frames():
+        out[f.kind].append(f)
+    assert rec.report.complete, rec.report.summary()
+    return out
+
+
+def sha_u16(img: np.ndarray) -> str:
+    return hashlib.sha256(img.astype("<u2").tobytes()).hexdigest()
+
+
+# -- synthetic recordings made with PyAV ----------------------------------------------------------
+
+
+def _vint_at(data: bytes | bytearray, pos: int) -> tuple[int, int]:
+    first = data[pos]
+    length = 9 - first.bit_length()
+    value = first & ((0x80 >> (length - 1)) - 1)
+    for b in data[pos + 1:pos + length]:
+        value = (value << 8) | b
+    return value, length
+
+
+def _give_b16g(path: Path) -> None:
+    """FFmpeg writes 16-bit raw tracks without a FourCC; give them k4arecorder's ``b16g``."""
+    data = bytearray(path.read_bytes())
+    pos = 0
+    while True:  # the Tracks element itself, not its ID inside the SeekHead
+        pos = data.find(b"\x16\x54\xae\x6b", pos + 1)
+        assert pos > 0
+        if data[pos - 3:pos - 1] != b"\x53\xab":
+            break
+    size, sl = _vint_at(data, pos + 4)
+    start, end = pos + 4 + sl, pos + 4 + sl + size
+    p = start
+    while (i := data.find(b"\x63\xa2", p, end)) >= 0:  # CodecPrivate: BITMAPINFOHEADER
+        csize, cl = _vint_at(data, i + 2)
+        bmp = i + 2 + cl
+        if csize >= 40 and data[bmp + 14:bmp + 16] == b"\x10\x00":
+            data[bmp + 16:bmp + 20] = b"b16g"
+        p = bmp + csize
+    if data[start] == 0xBF:  # keep the Tracks CRC-32 right
+        data[start + 2:start + 6] = zlib.crc32(bytes(data[start + 6:end])).to_bytes(4, "little")
+    path.write_bytes(bytes(data))
+
+
+def make_k4a_mkv(path: Path, *, color: str | None = "mjpeg", frames: int = 4,
+                 calibration: bytes | None = None, k4a_tags: bool = True,
+                 start_offset_ns: int = 1_000_000_000, depth_delay_ns: int = 0,
+                 depth_value_mm: int = 1000, fps: int = 30) -> Path:
+    """A small k4arecorder-like MKV: COLOR (MJPG, NV12 or YUY2), DEPTH and IR tracks.
+
+    Frame ``i`` has depth ``depth_value_mm + i`` everywhere, IR ``100 + i`` and a colour image
+    whose red channel is ``40 * i``. The depth track is written ``depth_delay_ns`` after
+    colour (Matroska millisecond resolution).
+    """
+    import av
+
+    out = av.open(str(path), "w", format="matroska", options={"allow_raw_vfw": "1"})
+    if k4a_tags:
+        out.metadata["K4A_START_OFFSET_NS"] = str(start_offset_ns)
+        out.metadata["K4A_DEPTH_DELAY_NS"] = str(depth_delay_ns)
+        out.metadata["K4A_WIRED_SYNC_MODE"] = "STANDALONE"
+    streams = []
+    if color is not None:
+        c = out.add_stream("mjpeg" if color == "mjpeg" else "rawvideo", rate=fps)
+        c.width, c.height = 1280, 720
+        c.pix_fmt = {"mjpeg": "yuvj420p", "nv12": "nv12", "yuyv422": "yuyv422"}[color]
+        c.codec_context.time_base = fractions.Fraction(1, 1000)
+        c.metadata["title"] = "COLOR"
+        if k4a_tags:
+            c.metadata["K4A_COLOR_MODE"] = {"mjpeg": "MJPG", "nv12": "NV12",
+                                            "yuyv422": "YUY2"}[color] + "_720P"
+        streams.append(("color", c))
+    for name in ("DEPTH", "IR"):
+        s = out.add_stream("rawvideo", rate=fps)
+        s.codec_context.time_base = fractions.Fraction(1, 1000)
+        s.width, s.height, s.pix_fmt = 640, 576, "gray16be"
+        s.metadata["title"] = name
+        if k4a_tags:
+            s.metadata[f"K4A_{name}_MODE"] = "NFOV_UNBINNED" if name == "DEPTH" else "ACTIVE"
+        streams.append((name.lower(), s))
+    if calibration is not None:
+        out.add_attachment("calibration.json", "application/octet-stream", calibration)
+    tb = fractions.Fraction(1, 1000)
+    delay_ms = depth_delay_ns // 1_000_000
+    for i in range(frames):
+        t_ms = round(i * 1000 / fps)
+        for kind, s in streams:
+            if kind == "color":
+                rgb = np.zeros((720, 1280, 3), np.uint8)
+                rgb[..., 0] = 40 * i
+                rgb[..., 1] = 128
+                f = av.VideoFrame.from_ndarray(rgb, format="rgb24").reformat(format=s.pix_fmt)
+                f.pts = t_ms
+            else:
+                value = depth_value_mm + i if kind == "depth" else 100 + i
+                f = av.VideoFrame.from_ndarray(np.full((576, 640), value, np.uint16),
+                                               format="gray16be")
+                f.pts = t_ms + delay_ms
+            f.time_base = tb
+            for p in s.encode(f):
+                out.mux(p)
+    for _kind, s in streams:
+        for p in s.encode():
+            out.mux(p)
+    out.close()
+    _give_b16g(path)
+    return path
+
+
+# -- equal to the SDK -----------------------------------------------------------------------------
+
+
+def test_configuration_equals_the_sdks(rec: KinectRecording) -> None:
+    i = rec.info
+    assert (i.color_format, i.color_resolution) == ("MJPG", "720P")
+    assert (i.tracks["color"].width_px, i.tracks["color"].height_px) == (1280, 720)
+    assert i.depth_mode == "NFOV_UNBINNED"
+    assert (i.tracks["depth"].width_px, i.tracks["depth"].height_px) == (640, 576)
+    assert i.fps == 5.0 and i.frame_period_us == 200_000
+    assert set(i.tracks) == {"color", "depth", "ir", "imu"} and i.imu_enabled
+    assert i.ir_mode == "ACTIVE"
+    assert i.wired_sync_mode == "STANDALONE"
+    assert i.start_offset_us == SDK["start_offset_us"]
+    assert i.length_us == SDK["length_us"]
+    assert i.depth_delay_us == 0 and i.subordinate_delay_us == 0
+    assert i.serial_number == "001514394512"
+    assert i.creation_time_utc.startswith("2020-08-31T15:20:37")
+
+
+def test_the_one_capture_equals_the_sdks_decode(rec: KinectRecording) -> None:
+    caps = list(rec.captures())
+    assert len(caps) == 1
+    cap = caps[0]
+    assert cap.color is not None and cap.depth is not None and cap.ir is not None
+    ts = SDK["capture_device_time_us"]
+    assert cap.depth.device_time_us == cap.color.device_time_us == cap.ir.device_time_us == ts
+    assert cap.color.track_time_us == ts - SDK["start_offset_us"]
+    d = cap.depth.depth_mm
+    assert d.shape == (576, 640) and d.dtype == np.uint16
+    assert sha_u16(d) == SDK["depth_sha256"]
+    assert int(d.sum(dtype=np.int64)) == SDK["depth_sum"]
+    assert int(d[288, 320]) == SDK["depth_at_288_320"]
+    ir = cap.ir.ir_counts
+    assert ir.shape == (576, 640) and ir.dtype == np.uint16
+    assert sha_u16(ir) == SDK["ir_sha256"]
+    assert int(ir.sum(dtype=np.int64)) == SDK["ir_sum"]
+    assert len(cap.color.data) == SDK["color_bytes"]
+    assert hashlib.sha256(cap.color.data).hexdigest() == SDK["color_sha256"]
+
+
+def test_colour_is_the_jpeg_as_recorded(frames: dict[str, list], fixture_bytes: bytes) -> None:
+    (c,) = frames["color"]
+    assert isinstance(c, ColorFrame) and c.format == "MJPG"
+    start = c.byte_offset + 4  # after the block header: track, relative time, flags
+    assert c.data == fixture_bytes[start:start + len(c.data)]
+    assert c.data[:2] == b"\xff\xd8" and c.data[-2:] == b"\xff\xd9"
+    rgb = c.to_rgb()
+    assert rgb.shape == (720, 1280, 3) and rgb.dtype == np.uint8
+    assert 20 < float(rgb.mean()) < 235  # a real picture, not a blank
+
+
+def test_depth_is_the_big_endian_track_as_millimetres(frames: dict[str, list],
+                                                      fixture_bytes: bytes) -> None:
+    (d,) = frames["depth"]
+    assert isinstance(d, DepthFrame)
+    start = d.byte_offset + 4
+    raw = np.frombuffer(fixture_bytes[start:start + 640 * 576 * 2], ">u2")
+    assert np.array_equal(d.depth_mm.ravel(), raw)
+    assert d.depth_mm.dtype.byteorder in "=<|"  # native uint16, ready for numpy maths
+
+
+def test_imu_sample_equals_the_sdks(frames: dict[str, list]) -> None:
+    (s,) = frames["imu"]
+    assert isinstance(s, ImuSample)
+    ref = SDK["imu"]
+    assert s.acc_time_us == ref["acc_timestamp"] and s.gyro_time_us == ref["gyro_timestamp"]
+    assert s.acc_mps2 == pytest.approx(ref["acc_sample"], abs=0)
+    assert s.gyro_radps == pytest.approx(ref["gyro_sample"], abs=0)
+    assert math.isnan(s.temperature_c)  # not recorded; the SDK also returns NaN
+    assert 9.0 < float(np.linalg.norm(s.acc_mps2)) < 10.6  # gravity
+
+
+def test_calibration_attachment_is_the_raw_json(rec: KinectRecording,
+                                                fixture_bytes: bytes) -> None:
+    raw = rec.calibration_json
+    assert raw in fixture_bytes
+    doc = json.loads(raw)
+    assert doc["CalibrationInformation"]["Metadata"]["SerialId"] == rec.info.serial_number
+    assert rec.info.calibration_file == "calibration.json"
+
+
+def test_imu_blocks_of_several_records_and_partial_ones() -> None:
+    recs = np.zeros(3, IMU_RECORD)
+    recs["acc_timestamp_ns"] = [1_000_999, 2_000_000, 3_000_000]
+    recs["gyro_timestamp_ns"] = [1_500_000, 2_500_000, 3_500_000]
+    recs["acc_mps2"] = [[0, 0, 9.8], [1, 2, 3], [4, 5, 6]]
+    recs["gyro_radps"][2] = [0.5, -0.25, 0.125]
+    samples = parse_imu_block(recs.tobytes(), track_time_us=7, byte_offset=99)
+    assert [s.acc_time_us for s in samples] == [1000, 2000, 3000]  # ns // 1000, as the SDK
+    assert [s.gyro_time_us for s in samples] == [1500, 2500, 3500]
+    assert samples[1].acc_mps2 == (1.0, 2.0, 3.0)
+    assert samples[2].gyro_radps == (0.5, -0.25, 0.125)
+    with pytest.raises(ValueError, match="not a multiple of 40"):
+        parse_imu_block(recs.tobytes()[:-1])
+
+
+# -- truncated and damaged copies -----------------------------------------------------------------
+
+
+def _read_all(path: Path, **kw: object) -> tuple[KinectRecording, dict[str, list]]:
+    r = open_recording(path, **kw)  # type: ignore[arg-type]
+    out: dict[str, list] = {"color": [], "depth": [], "ir": [], "imu": []}
+    for f in r.frames():
+        out[f.kind].append(f)
+    return r, out
+
+
+@pytest.mark.parametrize(("cut_in", "whole"), [
+    ("color", {"imu"}),
+    ("depth", {"imu", "color"}),
+    ("ir", {"imu", "color", "depth"}),
+    ("end", {"imu", "color", "depth", "ir"}),
+    ("between", {"imu"}),  # exactly at the image cluster: nothing overflows, the end is gone
+])
+def test_a_truncated_copy_reads_what_is_whole_and_says_where(
+        tmp_path: Path, fixture_bytes: bytes, frames: dict[str, list], cut_in: str,
+        whole: set[str]) -> None:
+    if cut_in == "end":
+        cut = len(fixture_bytes) - 5  # inside the Cues at the very end
+    elif cut_in == "between":
+        cut = frames["color"][0].byte_offset - 22  # where the image cluster starts
+    else:
+        block = frames[cut_in][0].byte_offset
+        cut = block + 1000
+    p = tmp_path / "cut.mkv"
+    p.write_bytes(fixture_bytes[:cut])
+    r, got = _read_all(p)
+    assert {k for k, v in got.items() if v} == whole
+    rep = r.report
+    assert rep.finished and not rep.complete
+    assert rep.truncated_at_byte is not None and rep.truncated_at_byte <= cut
+    if cut_in in {"color", "depth", "ir"}:
+        # the block that is cut off starts a few header bytes before its data
+        assert frames[cut_in][0].byte_offset - 12 <= rep.truncated_at_byte < \
+            frames[cut_in][0].byte_offset
+        assert f"{cut_in.upper()} block" in rep.problems[0]
+    assert f"byte {rep.truncated_at_byte}" in rep.summary()
+    assert str(p) in rep.summary()
+    for kind in whole:  # what is delivered is exactly what was recorded
+        assert _payload(got[kind][0]) == _payload(frames[kind][0])
+
+
+def _payload(f: object) -> object:
+    if isinstance(f, ColorFrame):
+        return (f.device_time_us, f.data)
+    if isinstance(f, DepthFrame):
+        return (f.device_time_us, sha_u16(f.depth_mm))
+    if isinstance(f, IrFrame):
+        return (f.device_time_us, sha_u16(f.ir_counts))
+    assert isinstance(f, ImuSample)
+    return (f.acc_time_us, f.gyro_time_us, f.acc_mps2, f.gyro_radps)
+
+
+def test_a_killed_recorders_file_of_unknown_sizes_reads_to_where_it_ends(
+        tmp_path: Path, fixture_bytes: bytes, frames: dict[str, list]) -> None:
+    data = bytearray(fixture_bytes)
+    assert data[40:44] == bytes.fromhex("18538067")  # the Segment
+    data[44:52] = bytes.fromhex("01ffffffffffffff")  # size: unknown (never finalised)
+    cluster = frames["color"][0].byte_offset - 22  # the image cluster's ID
+    assert data[cluster:cluster + 4] == bytes.fromhex("1f43b675")
+    data[cluster + 4:cluster + 7] = bytes.fromhex("3fffff")  # unknown size too
+    p = tmp_path / "killed.mkv"
+    p.write_bytes(bytes(data[:1_000_000]))
+    r, got = _read_all(p)
+    assert [len(got[k]) for k in ("imu", "color", "depth", "ir")] == [1, 1, 1, 0]
+    assert r.report.truncated_at_byte == frames["ir"][0].byte_offset - 4
+    assert "inside the IR block (track time 463945 us)" in r.report.summary()
+
+
+def test_a_copy_cut_inside_its_header_is_a_clear_error(tmp_path: Path,
+                                                       fixture_bytes: bytes) -> None:
+    p = tmp_path / "head.mkv"
+    p.write_bytes(fixture_bytes[:3000])
+    with pytest.raises(KinectRecordingError) as info:
+        open_recording(p)
+    assert str(p) in str(info.value)
+    assert "header" in str(info.value)
+    assert "truncated: it ends at byte 3000 of the 1699264" in str(info.value)
+
+
+def test_flipped_bytes_in_an_image_cluster_fail_its_crc(tmp_path: Path, fixture_bytes: bytes,
+                                                        frames: dict[str, list]) -> None:
+    pixel = 288 * 640 + 320  # mid-image
+    where = frames["depth"][0].byte_offset + 4 + 2 * pixel  # its high byte
+    data = bytearray(fixture_bytes)
+    data[where] ^= 0xFF
+    p = tmp_path / "flip.mkv"
+    p.write_bytes(bytes(data))
+    r, got = _read_all(p)
+    assert len(got["imu"]) == 1  # its own cluster is whole
+    assert not got["color"] and not got["depth"] and not got["ir"]
+    rep = r.report
+    assert rep.skipped == {"color": 1, "depth": 1, "ir": 1, "imu": 0}
+    (damage,) = rep.damage
+    assert damage.start_byte < frames["color"][0].byte_offset <= where < damage.end_byte
+    assert "CRC-32" in damage.what and damage.track_time_us == 463945
+    # asked for, the damaged frames are delivered: the flipped pixel shows
+    r2, kept = _read_all(p, keep_damaged=True)
+    d = kept["depth"][0].depth_mm
+    diff = np.argwhere(d != frames["depth"][0].depth_mm)
+    assert diff.tolist() == [[288, 320]]
+    assert int(d[288, 320]) == int(frames["depth"][0].depth_mm[288, 320]) ^ 0xFF00
+    assert not r2.report.complete
+
+
+def test_flipped_bytes_in_the_imu_cluster_spare_the_images(tmp_path: Path,
+                                                           fixture_bytes: bytes,
+                                                           frames: dict[str, list]) -> None:
+    data = bytearray(fixture_bytes)
+    data[frames["imu"][0].byte_offset + 10] ^= 0x01
+    p = tmp_path / "imu.mkv"
+    p.write_bytes(bytes(data))
+    r, got = _read_all(p)
+    assert not got["imu"] and len(got["color"]) == len(got["depth"]) == 1
+    assert got["color"][0].data == frames["color"][0].data
+    assert r.report.broken_at_byte is not None
+    assert r.report.broken_at_byte < frames["imu"][0].byte_offset
+
+
+def test_random_damage_never_crashes(tmp_path: Path, fixture_bytes: bytes) -> None:
+    rng = random.Random(20240611)
+    n = len(fixture_bytes)
+    p = tmp_path / "fuzz.mkv"
+    positions = [rng.randrange(n) for _ in range(8)] + [rng.randrange(7400, 7700)
+                                                        for _ in range(6)]
+    for pos in positions:
+        data = bytearray(fixture_bytes)
+        for i in range(pos, min(n, pos + rng.choice([1, 4, 16]))):
+            data[i] = rng.randrange(256)
+        p.write_bytes(bytes(data))
+        try:
+            r, _got = _read_all(p)
+        except KinectRecordingError as err:  # only a clear refusal, naming the file
+            assert str(p) in str(err)
+            continue
+        assert r.report.finished
+
+
+# -- foreign and incomplete files -----------------------------------------------------------------
+
+
+def test_a_missing_file_and_a_non_mkv_are_refused_by_name(tmp_path: Path) -> None:
+    with pytest.raises(KinectRecordingError, match="no such file") as info:
+        open_recording(tmp_path / "nope.mkv")
+    assert "nope.mkv" in str(info.value)
+    txt = tmp_path / "notes.mkv"
+    txt.write_text("not a video\n" * 10)
+    with pytest.raises(KinectRecordingError, match="not a Matroska") as info:
+        open_recording(txt)
+    assert str(txt) in str(info.value)
+
+
+def test_an_mkv_from_another_camera_is_refused_saying_what_is_missing(tmp_path: Path) -> None:
+    import av
+
+    p = tmp_path / "webcam.mkv"
+    out = av.open(str(p), "w", format="matroska")
+    s = out.add_stream("mjpeg", rate=30)
+    s.width, s.height, s.pix_fmt = 64, 48, "yuvj420p"
+    s.metadata["title"] = "Integrated Camera"
+    for i in range(3):
+        f = av.VideoFrame.from_ndarray(np.zeros((48, 64, 3), np.uint8), format="rgb24")
+        f = f.reformat(format="yuvj420p")
+        f.pts = i
+        for pk in s.encode(f):
+            out.mux(pk)
+    for pk in s.encode():
+        out.mux(pk)
+    out.close()
+    with pytest.raises(KinectRecordingError) as info:
+        open_recording(p)
+    msg = str(info.value)
+    assert str(p) in msg
+    assert "not an Azure Kinect recording" in msg and "COLOR, DEPTH or IR" in msg
+    assert "Integrated Camera" in msg  # what was found instead
+
+
+def test_tracks_without_k4a_tags_are_refused(tmp_path: Path) -> None:
+    p = make_k4a_mkv(tmp_path / "notags.mkv", k4a_tags=False, frames=1)
+    with pytest.raises(KinectRecordingError, match="K4A_START_OFFSET_NS") as info:
+        open_recording(p)
+    assert str(p) in str(info.value)
+
+
+def test_a_recording_without_calibration_is_refused_until_one_is_given(
+        tmp_path: Path) -> None:
+    p = make_k4a_mkv(tmp_path / "nocal.mkv", frames=2)
+    with pytest.raises(KinectRecordingError) as info:
+        open_recording(p)
+    msg = str(info.value)
+    assert str(p) in msg and "no calibration" in msg and "calibration.json" in msg
+    assert "calibration_json=" in msg  # the fix
+    cal = tmp_path / "cal.json"
+    cal.write_text(json.dumps(made_up_json()))
+    r = open_recording(p, calibration_json=cal)
+    assert r.calibration().depth.fx_px == pytest.approx(0.49 * 1024)
+    assert r.calibration_json == cal.read_bytes()
+    assert len([f for f in r.frames() if f.kind == "depth"]) == 2
+    with pytest.raises(KinectRecordingError, match="not Azure Kinect calibration JSON"):
+        open_recording(p, calibration_json=b'{"something": "else"}')
+
+
+@pytest.mark.parametrize(("color", "fmt"), [("mjpeg", "MJPG"), ("nv12", "NV12"),
+                                            ("yuyv422", "YUY2")])
+def test_a_synthetic_recording_reads_with_its_times_and_captures(
+        tmp_path: Path, color: str, fmt: str) -> None:
+    p = make_k4a_mkv(tmp_path / f"{color}.mkv", color=color, frames=3,
+                     calibration=json.dumps(made_up_json()).encode(),
+                     start_offset_ns=2_000_000_000,
+                     depth_delay_ns=4_000_000)
+    r = open_recording(p)
+    assert r.info.color_format == fmt and r.info.depth_delay_us == 4000
+    assert r.info.fps == pytest.approx(30.0)
+    caps = list(r.captures())
+    assert r.report.complete, r.report.summary()
+    assert len(caps) == 3  # depth 4 ms after colour is still the same capture
+    for i, cap in enumerate(caps):
+        assert cap.color is not None and cap.depth is not None and cap.ir is not None
+        t_color = 2_000_000 + round(i * 1000 / 30) * 1000
+        assert cap.color.device_time_us == t_color
+        assert cap.depth.device_time_us == cap.ir.device_time_us == t_color + 4000
+        assert int(cap.depth.depth_mm[0, 0]) == 1000 + i
+        assert np.all(cap.depth.depth_mm == 1000 + i)
+        assert np.all(cap.ir.ir_counts == 100 + i)
+        rgb = cap.color.to_rgb()
+        assert rgb.shape == (720, 1280, 3)
+        assert abs(int(rgb[..., 0].mean()) - 40 * i) <= 6  # colour survives the format
+        assert abs(int(rgb[..., 1].mean()) - 128) <= 6
+    assert isinstance(caps[0].color, ColorFrame) and isinstance(caps[0].ir, IrFrame)
