@@ -269,6 +269,14 @@ class SerialTransport(_FdTransport):
         self._serial.baudrate = baudrate
         self.settings["baudrate"] = baudrate
 
+    def set_rts(self, level: bool) -> bool:
+        """Drive the RTS line; False where the port has none (a pseudo-terminal)."""
+        try:
+            self._serial.rts = level
+        except (OSError, ValueError):
+            return False
+        return True
+
     def close(self) -> None:
         if self._serial is not None:
             with contextlib.suppress(Exception):
@@ -346,8 +354,10 @@ def load_libusb() -> str:
 class UsbTransport(Transport):
     """Bulk endpoints of a USB device through pyusb."""
 
-    def __init__(self, url: str, device: str, vid: int, pid: int, options: ParsedURL) -> None:
+    def __init__(self, url: str, device: str, vid: int, pid: int, options: ParsedURL, *,
+                 find: Any = None) -> None:
         super().__init__(url, device)
+        self._args = (vid, pid, options, find)
         try:
             import libusb_package
             import usb.core
@@ -358,7 +368,8 @@ class UsbTransport(Transport):
         kwargs: dict[str, Any] = {"idVendor": vid, "idProduct": pid, "backend": backend}
         if serial:
             kwargs["serial_number"] = serial
-        dev = usb.core.find(**kwargs)
+        # ``find``: an emulator's pyusb stand-in (sim://PLUGIN?link=usb), else pyusb's own
+        dev = (find or usb.core.find)(**kwargs)
         if dev is None:
             raise DeviceNotFoundError(
                 device, f"no USB device {vid:04x}:{pid:04x}"
@@ -414,6 +425,12 @@ class UsbTransport(Transport):
             with contextlib.suppress(Exception):
                 usb.util.dispose_resources(self._dev)
         self._dev = None
+
+    def reopen(self) -> None:
+        """Find the device again (after it was unplugged) and claim its endpoints."""
+        self.close()
+        vid, pid, options, find = self._args
+        UsbTransport.__init__(self, self.url, self.device, vid, pid, options, find=find)
 
 
 class SimTransport(Transport):
@@ -526,6 +543,12 @@ def open_transport(
     if parsed.scheme == "sim":
         cls = emulator_class(parsed.target)
         options = {k: v[-1] for k, v in parsed.options.items()}
+        if options.get("link") == "usb" and hasattr(cls, "usb_stand_in"):
+            # the emulator's pyusb look-alike, opened through the real USB transport
+            del options["link"]
+            standin = cls.usb_stand_in(options, sim=sim, device=device)
+            return UsbTransport(url, device, standin.idVendor, standin.idProduct,
+                                ParsedURL(url, "usb", "", {}), find=standin.find)
         emulator = cls(options, sim=sim, device=device)
         driver_url = emulator.start()
         try:

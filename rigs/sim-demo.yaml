@@ -8,6 +8,10 @@ scene: {seed: 1}
 devices:
   - name: truth
     plugin: truth
+  - name: em
+    plugin: trakstar
+    url: sim://trakstar?seed=1
+    settings: {rate_hz: 240}
   - name: laser
     plugin: ild1402
     # the beam over the middle of the forearm; the sensor 140 mm above the arm top

@@ -1,6 +1,6 @@
 # Contact velocity validation (paper section 4.1, Table 2), on the virtual scene.
-# The EM tracker and the depth camera join this rig when their emulators land; until then it
-# records the scene's truth (hand joints, MCP velocity, contact) for the same protocol.
+# The depth camera joins this rig when its emulator lands; the EM tracker and the scene's truth
+# (hand joints, MCP velocity, contact) record the same protocol.
 name: sim-velocity
 description: Contact velocity, depth camera against the EM tracker (paper Table 2), simulated
 session:
@@ -10,6 +10,12 @@ devices:
   - name: truth
     plugin: truth
     settings: {hand_rate_hz: 100, contact_rate_hz: 30}
+  - name: em
+    plugin: trakstar
+    # the transmitter sits at the arm frame's origin, aligned with the arm axes (as in the
+    # paper); the emulator's tx_* options and the driver's transmitter_to_arm must agree
+    url: sim://trakstar?seed=7
+    settings: {rate_hz: 240, format: position_quaternion, scale_in: 36, sensors: [0]}
 protocol:
   order: sequential
   blocks:
@@ -19,4 +25,4 @@ protocol:
     - {gesture: hold, label: "Holding, no movement", level: medium, repeats: 1, duration_s: 30}
     - {gesture: shake, label: "Shaking, irregular", repeats: 1, duration_s: 30}
 validation:
-  - {name: velocity, reference: truth, measured: truth, quantity: velocity}
+  - {name: em-velocity, reference: truth, measured: em, quantity: velocity}

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from devices.sim.clocks import Delivery, DeviceClock, SceneClock, device_seed
 from devices.sim.contact import ContactState, measure_contact
@@ -242,7 +241,7 @@ class Scene:
             local = self.hand.dorsal_point(at_origin, offset_mm)
             self._dorsal_cache[key] = local
         position = pose.rotation @ local + pose.position_mm
-        return position, Rotation.from_matrix(pose.rotation).as_quat()
+        return position, _quaternion_xyzw(pose.rotation)
 
     def laser_distance(self, t: float, origin_mm: np.ndarray,
                        direction: np.ndarray | None = None, max_mm: float = 1000.0) -> float:
@@ -359,3 +358,28 @@ def _ray_box(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> fl
     if tmax < max(tmin, 0):
         return None
     return float(max(tmin, 0.0))
+
+
+def _quaternion_xyzw(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w, w >= 0) of a rotation matrix (Shepperd's method); plain
+    numpy, several times faster than scipy's Rotation for one matrix."""
+    m = r
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s,
+                      (m[1, 0] - m[0, 1]) / s, 0.25 * s])
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s,
+                      (m[2, 1] - m[1, 2]) / s])
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s,
+                      (m[0, 2] - m[2, 0]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s,
+                      (m[1, 0] - m[0, 1]) / s])
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
