@@ -38,6 +38,8 @@ BUILTIN: dict[str, str] = {
     "can": "devices.can.device:CanBus",
     "tactarray": "devices.tactarray.device:TactArray",
     "kinect-recording": "devices.kinect.recording:KinectRecording",
+    "azure-kinect": "devices.kinect.live:AzureKinect",
+    "oak": "devices.oak.device:OakCamera",
 }
 
 

@@ -1,11 +1,15 @@
 # Indentation depth validation (paper section 4.3, Table 4), on the virtual scene.
-# The pressure mat and the depth camera join this rig when their emulators land.
 name: sim-depth
 description: Indentation depth, depth camera against the laser sensor and the pressure mat (paper Table 4), simulated
 session:
   output: sessions
 scene: {seed: 9}
 devices:
+  - name: kinect
+    plugin: azure-kinect
+    # the emulator ray casts the scene with the fixture camera's real calibration
+    url: sim://azure-kinect?seed=9
+    settings: {color_resolution: 720P, depth_mode: NFOV_UNBINNED, fps: 30}
   - name: truth
     plugin: truth
   - name: laser
@@ -24,4 +28,5 @@ protocol:
     - {gesture: press, label: "Multiple-finger pressing", params: {fingers: multi}, levels: [low, medium, high], repeats: 3, duration_s: 5, rest_s: 1}
     - {gesture: hold, label: "Holding", levels: [low, medium, high], repeats: 3, duration_s: 5, rest_s: 1}
 validation:
+  - {name: depth, reference: laser, measured: kinect, quantity: depth}
   - {name: laser-depth, reference: truth, measured: laser, quantity: depth}

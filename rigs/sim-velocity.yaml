@@ -1,12 +1,17 @@
 # Contact velocity validation (paper section 4.1, Table 2), on the virtual scene.
-# The depth camera joins this rig when its emulator lands; the EM tracker and the scene's truth
-# (hand joints, MCP velocity, contact) record the same protocol.
+# The depth camera, the EM tracker and the scene's truth (hand joints, MCP velocity, contact)
+# record the same protocol.
 name: sim-velocity
 description: Contact velocity, depth camera against the EM tracker (paper Table 2), simulated
 session:
   output: sessions
 scene: {seed: 7}
 devices:
+  - name: kinect
+    plugin: azure-kinect
+    # the emulator ray casts the scene with the fixture camera's real calibration
+    url: sim://azure-kinect?seed=7
+    settings: {color_resolution: 720P, depth_mode: NFOV_UNBINNED, fps: 30}
   - name: truth
     plugin: truth
     settings: {hand_rate_hz: 100, contact_rate_hz: 30}
@@ -25,4 +30,5 @@ protocol:
     - {gesture: hold, label: "Holding, no movement", level: medium, repeats: 1, duration_s: 30}
     - {gesture: shake, label: "Shaking, irregular", repeats: 1, duration_s: 30}
 validation:
+  - {name: velocity, reference: em, measured: kinect, quantity: velocity}
   - {name: em-velocity, reference: truth, measured: em, quantity: velocity}
