@@ -28,12 +28,12 @@ from __future__ import annotations
 import argparse
 import logging
 import tempfile
-import threading
 import time
 from typing import Any
 
 import numpy as np
 import psutil
+from threadcpu import ThreadCpu
 
 from devices import registry
 
@@ -45,29 +45,6 @@ registry.BUILTIN.setdefault("azure-kinect", "devices.kinect.live:AzureKinect")
 URL = "sim://azure-kinect?seed=1"
 
 
-class ThreadCpu:
-    """CPU seconds per thread group between start() and stop()."""
-
-    def __init__(self) -> None:
-        self.proc = psutil.Process()
-
-    def _sample(self) -> dict[str, float]:
-        names = {t.native_id: t.name for t in threading.enumerate()}
-        out = {"emulator": 0.0, "recorder": 0.0}
-        for t in self.proc.threads():
-            name = names.get(t.id)
-            group = "emulator" if name is None or name.startswith("emulator") else "recorder"
-            out[group] += t.user_time + t.system_time
-        return out
-
-    def start(self) -> None:
-        self.t0 = time.monotonic()
-        self.c0 = self._sample()
-
-    def stop(self) -> dict[str, float]:
-        c1 = self._sample()
-        wall = time.monotonic() - self.t0
-        return {k: 100 * (c1[k] - self.c0[k]) / wall for k in c1} | {"wall_s": wall}
 
 
 def _stroke(scene: Any, seconds: float) -> None:
@@ -206,10 +183,10 @@ devices:
 
         def tick(sess: Session) -> None:
             e = sess.elapsed_s()
-            if e >= warm and not hasattr(cpu, "t0"):
+            if e >= warm and not cpu.t0:
                 cpu.start()
                 marks["start"] = snapshot(sess)
-            if e >= warm + seconds and not figures and hasattr(cpu, "t0"):
+            if e >= warm + seconds and not figures and cpu.t0:
                 figures.update(cpu.stop())
                 marks["stop"] = snapshot(sess)
 

@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import threading
 import time
 from typing import Any
 
 import psutil
+from threadcpu import ThreadCpu
 
 from acquire.config import parse_rig
 from acquire.session import Session
@@ -31,28 +31,6 @@ SETTINGS = {"rate_hz": 1500, "channels": 3, "frame_rate_hz": 30, "frame_width": 
             "frame_height": 724}  # 724 x 724 x 2 B = 1.05 MB a frame
 
 
-class ThreadCpu:
-    """CPU seconds per thread group between start() and stop()."""
-
-    def __init__(self) -> None:
-        self.proc = psutil.Process()
-
-    def _sample(self) -> dict[str, float]:
-        names = {t.native_id: t.name for t in threading.enumerate()}
-        out: dict[str, float] = {"emulator": 0.0, "recorder": 0.0}
-        for t in self.proc.threads():
-            group = "emulator" if names.get(t.id, "").startswith("emulator") else "recorder"
-            out[group] += t.user_time + t.system_time
-        return out
-
-    def start(self) -> None:
-        self.t0 = time.monotonic()
-        self.c0 = self._sample()
-
-    def stop(self) -> dict[str, float]:
-        c1 = self._sample()
-        wall = time.monotonic() - self.t0
-        return {k: 100 * (c1[k] - self.c0[k]) / wall for k in c1}
 
 
 def driver_only(seconds: float, link: str) -> dict[str, Any]:
@@ -87,9 +65,9 @@ devices:
 
         def tick(sess: Session) -> None:
             e = sess.elapsed_s()
-            if e >= 1.0 and not hasattr(cpu, "t0"):
+            if e >= 1.0 and not cpu.t0:
                 cpu.start()
-            if e >= seconds + 0.5 and not figures and hasattr(cpu, "t0"):
+            if e >= seconds + 0.5 and not figures and cpu.t0:
                 figures.update(cpu.stop())
 
         res = s.run(on_tick=tick)

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import psutil
+from threadcpu import ThreadCpu, by_role
 
 from acquire.config import load_rig
 from acquire.session import Session
@@ -28,26 +29,10 @@ from devices.registry import get_plugin
 from processing.load import scan
 
 
-class ThreadCpu:
-    """CPU seconds per thread-name group."""
-
-    def __init__(self) -> None:
-        self.proc = psutil.Process()
-
-    def sample(self) -> dict[str, float]:
-        names = {t.native_id: t.name for t in threading.enumerate()}
-        out: dict[str, float] = defaultdict(float)
-        for t in self.proc.threads():
-            name = names.get(t.id, "other")
-            group = name if name.startswith(("read-", "emulator-", "writer")) else "other"
-            out[group] += t.user_time + t.system_time
-        return out
-
-
 def baseline(rig_path: str, seconds: float) -> dict[str, float]:
     """Bare driver loops, one thread per device, no store."""
     cfg = load_rig(rig_path).config
-    cpu = ThreadCpu()
+    cpu = ThreadCpu(by_role)
     devices = [get_plugin(d.plugin)(d.name, d.url, d.settings) for d in cfg.devices]
     stop = threading.Event()
     counts: dict[str, int] = defaultdict(int)
@@ -83,7 +68,7 @@ def main() -> None:
     args = ap.parse_args()
     base = baseline(args.rig, args.baseline_seconds)
     rig = load_rig(args.rig)
-    cpu = ThreadCpu()
+    cpu = ThreadCpu(by_role)
     window: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         s = Session(rig, out_dir=tmp, duration_s=args.seconds + 1.0, auto=True)

@@ -23,6 +23,17 @@ from devices.registry import get_plugin
 from processing.load import decode_message
 
 
+def read_for(dev: Device, seconds: float) -> list[Sample]:
+    """Every sample a started device gives within ``seconds``."""
+    out = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        s = dev.read(0.1)
+        if s is not None:
+            out.append(s)
+    return out
+
+
 class DeviceContract:
     """Checks of the device contract; subclasses name the plugin and the URL."""
 
@@ -45,13 +56,7 @@ class DeviceContract:
         return cls("dut", self.url(), {**self.SETTINGS, **settings})
 
     def read_for(self, dev: Device, seconds: float) -> list[Sample]:
-        out = []
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            s = dev.read(0.1)
-            if s is not None:
-                out.append(s)
-        return out
+        return read_for(dev, seconds)
 
     # -- description -----------------------------------------------------------------------
 

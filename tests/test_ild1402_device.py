@@ -27,7 +27,7 @@ from devices.ild1402.device import ILD1402
 from devices.ild1402.emulator import ILD1402Emulator
 from devices.registry import get_plugin
 from devices.sim.scene import TrialSpec
-from tests.device_contract import DeviceContract
+from tests.device_contract import DeviceContract, read_for
 
 
 class TestILD1402Contract(DeviceContract):
@@ -42,15 +42,6 @@ def _make(url: str, name: str = "laser", **settings: Any) -> ILD1402:
     assert isinstance(dev, ILD1402)
     return dev
 
-
-def _read_for(dev: Device, seconds: float) -> list[Sample]:
-    out = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        s = dev.read(0.1)
-        if s is not None:
-            out.append(s)
-    return out
 
 
 def _emulator(dev: Device) -> ILD1402Emulator:
@@ -94,7 +85,7 @@ def test_stream_is_laser_distance_at_the_measuring_rate_with_nulls_for_errors() 
 def test_every_measurement_is_published_on_a_derived_time_base() -> None:
     with _make("sim://ild1402?seed=1&boot_ms=0") as dev:
         dev.start()
-        samples = _read_for(dev, 1.0)
+        samples = read_for(dev, 1.0)
     assert len(samples) > 1500 * 0.6
     assert all(s.device_time_derived for s in samples)
     seqs = [s.seq for s in samples]
@@ -113,7 +104,7 @@ def test_distances_match_the_scene_truth_while_the_hand_taps() -> None:
         em = _emulator(dev)
         dev.start()
         em.scene.begin_trial(TrialSpec(0, "tap", "high", duration_s=2.5))
-        samples = _read_for(dev, 2.2)
+        samples = read_for(dev, 2.2)
     ok = [s for s in samples if s.payload["status"] == "ok"]
     assert len(ok) > 0.5 * len(samples)
     measured = np.array([s.payload["distance_mm"] for s in ok])
@@ -143,7 +134,7 @@ def test_out_of_range_targets_give_the_sensors_status(options: str, status: str)
     with _make(f"sim://ild1402?seed=3&boot_ms=0&{options}") as dev:
         em = _emulator(dev)
         dev.start()
-        samples = _read_for(dev, 0.3)
+        samples = read_for(dev, 0.3)
         truth = em.truth_mm(em.sample_scene_time(samples[-1].seq))
     assert samples and _statuses(samples) == {status}
     raws = {s.payload["raw"] for s in samples}
@@ -160,7 +151,7 @@ def test_out_of_range_targets_give_the_sensors_status(options: str, status: str)
 def test_laser_off_measures_no_object() -> None:
     with _make("sim://ild1402?seed=3&boot_ms=0", laser=False) as dev:
         dev.start()
-        samples = _read_for(dev, 0.3)
+        samples = read_for(dev, 0.3)
         assert "LASER_OFF" in _emulator(dev).commands
     assert samples and _statuses(samples) == {"no_object"}
 
@@ -171,7 +162,7 @@ def test_averaging_reduces_the_noise() -> None:
     for n in (1, 32):
         with _make("sim://ild1402?seed=4&boot_ms=0&noise_um=30", averaging=n) as dev:
             dev.start()
-            samples = _read_for(dev, 0.5)
+            samples = read_for(dev, 0.5)
         spread[n] = np.std([s.payload["distance_mm"] for s in samples[40:]])
     assert 0.020 < spread[1] < 0.040
     assert spread[32] < spread[1] / 3
@@ -187,7 +178,7 @@ def test_another_rate_is_set_and_the_sensor_reboots_and_announces_itself() -> No
         assert dev.info["Scanrate"] == "1000Hz" and dev.info["Out Channel"] == "digital"
         assert dev.describe()[0].rate_hz == 1000
         dev.start()
-        samples = _read_for(dev, 1.0)
+        samples = read_for(dev, 1.0)
     assert 1000 * 0.6 < len(samples) < 1000 * 1.3
     assert samples[1].device_time_ns - samples[0].device_time_ns == 1_000_000
 
@@ -198,7 +189,7 @@ def test_a_slow_line_sends_every_nth_measurement() -> None:
         em = _emulator(dev)
         assert dev.describe()[0].rate_hz == 375
         dev.start()
-        samples = _read_for(dev, 1.0)
+        samples = read_for(dev, 1.0)
         skipped, sent = em.skipped_cycles, em.sent_values
     assert 375 * 0.6 < len(samples) / 1.0 < 375 * 1.3
     assert samples[1].device_time_ns - samples[0].device_time_ns == 4 * 1_000_000_000 // 1500
@@ -210,7 +201,7 @@ def test_ascii_output() -> None:
     with _make("sim://ild1402?seed=7&boot_ms=0", output_format="ascii") as dev:
         assert _emulator(dev).output_format == "ascii"
         dev.start()
-        samples = _read_for(dev, 0.5)
+        samples = read_for(dev, 0.5)
     assert len(samples) > 1500 * 0.5 * 0.6
     assert _statuses(samples) == {"ok"}
 
@@ -221,7 +212,7 @@ def test_the_1401_protocol_is_switched_to_1402() -> None:
         assert dev.switched_from_1401 and em.protocol == "1402"
         assert em.commands[0] == "SET_CIMODE_1402"
         dev.start()
-        assert len(_read_for(dev, 0.3)) > 200
+        assert len(read_for(dev, 0.3)) > 200
 
 
 def test_a_1401_sensor_is_refused_when_switching_is_off() -> None:
@@ -285,7 +276,7 @@ def test_unplug_and_replug_reconnects_and_samples_resume() -> None:
         em.replug()  # the sensor restarts: analog output, stored rate kept
         dev.reconnect()
         assert em.output_channel == p.OUTPUT_RS422
-        samples = _read_for(dev, 0.5)
+        samples = read_for(dev, 0.5)
     assert len(samples) > 750 * 0.5 * 0.5
     assert samples[0].seq < 50, "a restarted sensor starts a new time base"
 
@@ -294,7 +285,7 @@ def test_a_silent_sensor_counts_as_gone_and_is_configured_again() -> None:
     with _make("sim://ild1402?seed=11&boot_ms=0", data_timeout_s=0.5) as dev:
         em = _emulator(dev)
         dev.start()
-        assert _read_for(dev, 0.2)
+        assert read_for(dev, 0.2)
         em.output_channel = p.OUTPUT_ANALOG  # someone switched the output back to analog
         em.run = None
         t0 = time.monotonic()
@@ -303,16 +294,16 @@ def test_a_silent_sensor_counts_as_gone_and_is_configured_again() -> None:
                 dev.read(0.1)
         assert time.monotonic() - t0 < 2
         dev.reconnect()
-        assert len(_read_for(dev, 0.3)) > 200
+        assert len(read_for(dev, 0.3)) > 200
 
 
 def test_dropped_bytes_cost_one_value_each_and_show_as_gaps() -> None:
     with _make("sim://ild1402?seed=12&boot_ms=0&drop_byte_prob=0.003") as dev:
         em = _emulator(dev)
         dev.start()
-        samples = _read_for(dev, 1.5)
+        samples = read_for(dev, 1.5)
         em.run = None  # the sensor stops; what is in flight is still read
-        samples += _read_for(dev, 0.3)
+        samples += read_for(dev, 0.3)
         sent, dropped = em.sent_values, em.dropped_bytes
     seqs = [s.seq for s in samples]
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
@@ -327,7 +318,7 @@ def test_corrupted_bytes_never_crash_the_driver() -> None:
     with _make("sim://ild1402?seed=13&boot_ms=0&corrupt_prob=0.02&drop_byte_prob=0.01") \
             as dev:
         dev.start()
-        samples = _read_for(dev, 1.0)
+        samples = read_for(dev, 1.0)
         stats = dev.parser_stats
     assert len(samples) > 1500 * 0.5
     assert stats["lost_values"] > 10 and stats["garbage_bytes"] > 10
@@ -434,7 +425,7 @@ def test_emulator_cpu_at_1500_hz_while_the_hand_taps() -> None:
 
         c0, w0 = cpu_s(), time.monotonic()
         e0 = em.scene_evaluations
-        _read_for(dev, 1.5)
+        read_for(dev, 1.5)
         wall = time.monotonic() - w0
         share, evals_per_s = (cpu_s() - c0) / wall, (em.scene_evaluations - e0) / wall
     assert evals_per_s < 1000 / 4 * 1.1, "at most one ray cast per 4 ms of measuring time"

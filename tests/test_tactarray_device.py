@@ -4,6 +4,7 @@ the sim-area rig recording the mat."""
 
 from __future__ import annotations
 
+import re
 import socket
 import subprocess
 import sys
@@ -32,7 +33,7 @@ from devices.tactarray.device import TactArray
 from devices.tactarray.emulator import MatModel, TactArrayEmulator, TactArrayOptions
 from devices.tactarray.geometry import MatPlacement, mat_geometry, summarise
 from tests.conftest import REPO
-from tests.device_contract import DeviceContract
+from tests.device_contract import DeviceContract, read_for
 
 DATA = Path(__file__).parent / "data" / "tactarray"
 
@@ -58,15 +59,6 @@ class TestTactArrayTcp(DeviceContract):
     RATE_TOLERANCE = 0.2
 
 
-def _read(dev: TactArray, seconds: float) -> list[Any]:
-    out = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        s = dev.read(0.1)
-        if s is not None:
-            out.append(s)
-    return out
-
 
 Trials = list[tuple[str, str | None, dict[str, Any], float]]
 
@@ -91,7 +83,7 @@ def test_pressure_follows_the_scene_and_matches_the_emulators_truth() -> None:
     with TactArray("mat", "sim://tactarray?seed=1&zero_drift_kpa_per_min=0", sim=scene) as dev:
         dev.start()
         _perform(scene, [("press", "high", {"fingers": "single"}, 2.5)])
-        samples = _read(dev, 1.6)
+        samples = read_for(dev, 1.6)
         emu = dev.transport.emulator
         truth = dict(emu.truth)
     summaries = [s for s in samples if s.stream == "summary"]
@@ -131,7 +123,7 @@ def test_calibration_file_is_applied_on_read_and_raw_counts_kept(tmp_path: Path)
             dev.start()
             if name == "file":
                 _perform(scene, [("hold", "high", {}, 6.0)])
-            samples = _read(dev, 0.8)
+            samples = read_for(dev, 0.8)
             truth = dict(dev.transport.emulator.truth)
             files = dev.calibration_files()
         counter_of = {s.seq: s.payload["counter"] for s in samples if s.stream == "summary"}
@@ -171,7 +163,7 @@ def test_a_bridge_sending_another_shape_is_a_clear_error() -> None:
     dev = TactArray("mat", "sim://tactarray?seed=1", {"rows": 16, "cols": 20})
     with dev, pytest.raises(DeviceProtocolError) as info:
         dev.start()
-        _read(dev, 3.0)
+        read_for(dev, 3.0)
     msg = str(info.value)
     assert "12 x 27" in msg and "16 x 20" in msg and "settings.rows" in msg
     assert dev.link_stats["shape_errors"] >= 10
@@ -183,16 +175,16 @@ def test_every_bridge_defect_is_counted_exactly_and_reported() -> None:
                    sim=scene) as dev:
         dev.start()
         emu = dev.transport.emulator
-        _read(dev, 0.2)
+        read_for(dev, 0.2)
         faults = {"p_skip": 0.04, "p_duplicate": 0.05, "p_swap": 0.05, "p_size": 0.03,
                   "p_shape": 0.03, "p_garbage": 0.05}
         for k, v in faults.items():
             setattr(emu.options, k, v)
-        samples = _read(dev, 2.5)
+        samples = read_for(dev, 2.5)
         events = dev.pop_events()
         for k in faults:
             setattr(emu.options, k, 0.0)
-        samples += _read(dev, 0.4)
+        samples += read_for(dev, 0.4)
         events += dev.pop_events()
         stats = dev.link_stats
     injected = Counter(kind for _, kind in emu.fault_log if kind)
@@ -244,11 +236,11 @@ def test_udp_bridge_frames_are_received_and_gaps_counted() -> None:
         sender.start()
         try:
             dev.start()
-            samples = _read(dev, 1.5)
+            samples = read_for(dev, 1.5)
         finally:
             emu.stopping.set()
             sender.join(2)
-        samples += _read(dev, 0.3)  # what was in flight
+        samples += read_for(dev, 0.3)  # what was in flight
     got = [s for s in samples if s.stream == "summary"]
     assert len(got) > 30
     first, last = got[0].payload["counter"], got[-1].payload["counter"]
@@ -291,7 +283,7 @@ def test_reference_sender_command_line_feeds_the_driver(tmp_path: Path) -> None:
         t0 = time.monotonic()
         with dev:
             dev.start()
-            samples = _read(dev, 2.0)
+            samples = read_for(dev, 2.0)
         cpu1 = ps.cpu_times()
         cpu = (cpu1.user + cpu1.system - cpu0.user - cpu0.system) / (time.monotonic() - t0)
     finally:
@@ -443,6 +435,9 @@ def test_sim_area_rig_records_the_mat_from_the_scene(tmp_path: Path) -> None:
     head, _, _ = text.partition("protocol:")
     head = head.replace("scene: {seed: 8}", "scene: {seed: 8, speed: 3}")
     assert SIM_AREA_SNIPPET in head, "the shipped rig has the mat"
+    # the camera's emulator is not under test here (and costs a core at 3x speed)
+    head = re.sub(r"  - name: kinect\n(    .*\n)+", "", head)
+    assert "azure-kinect" not in head
     rig = parse_rig(head + (
         "protocol:\n  order: sequential\n  blocks:\n"
         "    - {gesture: press, params: {fingers: multi}, levels: [high], repeats: 1, "
@@ -485,12 +480,12 @@ def test_a_bridge_that_goes_away_is_a_disconnect_and_reconnect_resumes() -> None
 
     with TactArray("mat", "sim://tactarray?seed=9") as dev:
         dev.start()
-        before = _read(dev, 0.5)
+        before = read_for(dev, 0.5)
         dev.transport.emulator.link.close()  # the bridge program quits
         with pytest.raises(DeviceDisconnectedError):
-            _read(dev, 2.0)
+            read_for(dev, 2.0)
         dev.reconnect()
-        after = _read(dev, 0.5)
+        after = read_for(dev, 0.5)
     b = [s.seq for s in before if s.stream == "summary"]
     a = [s.seq for s in after if s.stream == "summary"]
     assert len(b) > 8 and len(a) > 8

@@ -24,7 +24,7 @@ from devices.registry import get_plugin
 from devices.sim.scene import Scene, TrialSpec
 from devices.trakstar import protocol as p
 from devices.trakstar.emulator import TrakStarEmulator, UsbStandIn
-from tests.device_contract import DeviceContract
+from tests.device_contract import DeviceContract, read_for
 
 
 class TestTrakStarContract(DeviceContract):
@@ -46,15 +46,6 @@ def quick(name: str, url: str, settings: dict[str, Any], **kw: Any) -> Any:
         url += ("&" if "?" in url else "?") + "autoconfig_ms=30"
     return TrakStar(name, url, {**QUICK_SETTINGS, **settings}, **kw)
 
-
-def read_for(dev: Any, seconds: float) -> list[Sample]:
-    out = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        s = dev.read(0.1)
-        if s is not None:
-            out.append(s)
-    return out
 
 
 def by_stream(samples: list[Sample]) -> dict[str, list[Sample]]:
