@@ -8,11 +8,14 @@ folder, unknown file); 3 the session file could not be written (disk full); 130 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as dt
 import json
 import logging
+import os
 import signal
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -57,11 +60,27 @@ def _attached() -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[str]]:
     return ports, found, problems
 
 
+@contextlib.contextmanager
+def _native_stdout_to_stderr() -> Iterator[None]:
+    """Send what native libraries print on file descriptor 1 (depthai's logger, for one) to
+    standard error, so that standard output stays machine-readable."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def cmd_devices(args: argparse.Namespace) -> int:
     from devices.registry import iter_plugins
 
-    plugins = iter_plugins()
-    ports, usb, problems = _attached()
+    with _native_stdout_to_stderr():
+        plugins = iter_plugins()
+        ports, usb, problems = _attached()
     known = {(vid, pid): (p.name, label) for p in plugins for vid, pid, label in p.usb_ids}
     for item in (*ports, *usb):
         match = known.get((int(item.get("vid") or -1), int(item.get("pid") or -1)))

@@ -153,6 +153,9 @@ def make_k4a_mkv(path: Path, *, color: str | None = "mjpeg", frames: int = 4,
         s = out.add_stream("rawvideo", rate=fps)
         s.codec_context.time_base = fractions.Fraction(1, 1000)
         s.width, s.height, s.pix_fmt = 640, 576, "gray16be"
+        # k4arecorder's fourcc, set explicitly: left to the muxer, the tag came out as plain
+        # BI_RGB (read back as rgb555le) in one full-suite run
+        s.codec_context.codec_tag = "b16g"
         s.metadata["title"] = name
         if k4a_tags:
             s.metadata[f"K4A_{name}_MODE"] = "NFOV_UNBINNED" if name == "DEPTH" else "ACTIVE"
