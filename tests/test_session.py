@@ -278,3 +278,41 @@ def test_disk_full_stops_finalizes_what_it_can_and_exits_3(tmp_path: Path, env) 
     path = Path(proc.stdout.strip().splitlines()[-1])
     summary = scan(path)
     assert topics(summary)["/a/signal"].count > 500, "what was flushed is readable"
+
+
+def test_laser_cable_pulled_mid_session_while_the_em_tracker_keeps_recording(
+        tmp_path: Path) -> None:
+    """Issue 4's unplug case through a real session: the gap is an event, the EM tracker
+    records on, and the laser resumes on the same port."""
+    import threading
+    import time
+
+    r = parse_rig("""
+name: unplug
+scene: {seed: 2}
+devices:
+  - {name: laser, plugin: ild1402, url: "sim://ild1402?seed=2", settings: {rate_hz: 1500}}
+  - {name: em, plugin: trakstar, url: "sim://trakstar?seed=2", settings: {rate_hz: 240}}
+""")
+    s = Session(r, out_dir=tmp_path, auto=True, duration_s=5.0)
+
+    def pull_cable() -> None:
+        time.sleep(1.5)
+        emu = next(x for x in s.readers if x.device.name == "laser").device.transport.emulator
+        emu.unplug()
+        time.sleep(1.0)
+        emu.replug()
+
+    threading.Thread(target=pull_cable, daemon=True).start()
+    res = s.run()
+    summary = scan(res.path)
+    kinds = [(e["kind"], e.get("device")) for e in summary.events]
+    assert ("device_disconnected", "laser") in kinds and ("device_reconnected", "laser") in kinds
+    t = topics(summary)
+    em, laser = t["/em/pose"], t["/laser/distance"]
+    assert em.dropped == 0 and em.count > 240 * 4, "the EM tracker recorded throughout"
+    gap = next(e for e in summary.events if e["kind"] == "device_reconnected")
+    assert 0.8 < float(gap["gap_s"]) < 3.5
+    assert laser.count > 1500 * 2 and laser.segments == 2, "the laser resumed after the gap"
+    status = {d.name: d for d in res.statuses}
+    assert status["laser"].reconnects == 1 and res.ok
