@@ -654,10 +654,9 @@ def import_csv(
     SettingsError
         Bad settings or calibration file (naming the setting).
     """
-    from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
     from mcap.writer import CompressionType, Writer
 
-    from processing.load import iter_records
+    from processing.load import copy_records
 
     csv_path, session_path, out_path = Path(csv_path), Path(session_path), Path(out_path)
     lay = layout if isinstance(layout, CsvLayout) else CsvLayout.model_validate(
@@ -758,31 +757,7 @@ def import_csv(
     row_pitch, col_pitch = geometry.pitch_mm
     with open(out_path, "xb") as out:
         w = Writer(out, compression=CompressionType.ZSTD)
-        started = False
-        smap: dict[int, int] = {}
-        cmap: dict[int, int] = {}
-        for r in iter_records(session_path):
-            if isinstance(r, Header):
-                w.start(profile=r.profile, library=r.library)
-                started = True
-                continue
-            if not started:
-                w.start(profile="", library="touchrig import")
-                started = True
-            if isinstance(r, Schema):
-                smap.setdefault(r.id, w.register_schema(r.name, r.encoding, r.data))
-            elif isinstance(r, Channel):
-                if r.id not in cmap:
-                    cmap[r.id] = w.register_channel(r.topic, r.message_encoding,
-                                                    smap.get(r.schema_id, 0), dict(r.metadata))
-            elif isinstance(r, Message):
-                if r.channel_id in cmap:
-                    w.add_message(cmap[r.channel_id], r.log_time, r.data, r.publish_time,
-                                  r.sequence)
-            elif isinstance(r, Metadata):
-                w.add_metadata(r.name, dict(r.metadata))
-            elif isinstance(r, Attachment):
-                w.add_attachment(r.log_time, r.create_time, r.name, r.media_type, r.data)
+        copy_records(session_path, w, library="touchrig import")
         ids = {}
         for stream, schema, units, frame_id in (
                 ("pressure", grid_schema, {"pressure_kpa": "kPa", "raw_counts": "counts"},

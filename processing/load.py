@@ -35,6 +35,7 @@ __all__ = [
     "DecodedMessage",
     "SessionSummary",
     "StreamSummary",
+    "copy_records",
     "decode_message",
     "read_messages",
     "recover",
@@ -311,6 +312,53 @@ class RecoverReport:
     last_log_ns: int | None
 
 
+def copy_records(src: str | Path, writer: Any, *, library: str = "touchrig") -> dict[str, Any]:
+    """Copy every whole record of a session file into a started-or-not ``mcap`` Writer.
+
+    Schemas, channels, messages, metadata and attachments are copied; the Writer is started
+    with the source's header (or ``library``) and is left open, so the caller can add to the
+    copy before finishing it. Returns ``messages``, ``last_log_ns``, ``finalized``,
+    ``truncated_at`` and ``error`` of the source.
+    """
+    state = _Scan()
+    n = 0
+    last: int | None = None
+    started = False
+    schema_map: dict[int, int] = {}
+    channel_map: dict[int, int] = {}
+    for r in iter_records(src, state):
+        if isinstance(r, Header):
+            writer.start(profile=r.profile, library=r.library)
+            started = True
+            continue
+        if not started:
+            writer.start(profile="", library=library)
+            started = True
+        if isinstance(r, Schema):
+            if r.id not in schema_map:
+                schema_map[r.id] = writer.register_schema(r.name, r.encoding, r.data)
+        elif isinstance(r, Channel):
+            if r.id not in channel_map:
+                channel_map[r.id] = writer.register_channel(
+                    r.topic, r.message_encoding, schema_map.get(r.schema_id, 0),
+                    dict(r.metadata))
+        elif isinstance(r, Message):
+            cid = channel_map.get(r.channel_id)
+            if cid is None:
+                continue
+            writer.add_message(cid, r.log_time, r.data, r.publish_time, r.sequence)
+            n += 1
+            last = r.log_time if last is None else max(last, r.log_time)
+        elif isinstance(r, Metadata):
+            writer.add_metadata(r.name, dict(r.metadata))
+        elif isinstance(r, Attachment):
+            writer.add_attachment(r.log_time, r.create_time, r.name, r.media_type, r.data)
+    if not started:
+        writer.start(profile="", library=library)
+    return {"messages": n, "last_log_ns": last, "finalized": state.finalized,
+            "truncated_at": state.truncated_at, "error": state.error}
+
+
 def recover(src: str | Path, dst: str | Path) -> RecoverReport:
     """Rewrite a (possibly unfinalized) session file into a finalized one.
 
@@ -324,46 +372,13 @@ def recover(src: str | Path, dst: str | Path) -> RecoverReport:
     """
     from mcap.writer import CompressionType, Writer
 
-    state = _Scan()
     dst = Path(dst)
-    n = 0
-    last: int | None = None
     with open(dst, "xb") as out:
         w = Writer(out, compression=CompressionType.ZSTD)
-        started = False
-        schema_map: dict[int, int] = {}
-        channel_map: dict[int, int] = {}
-        for r in iter_records(src, state):
-            if isinstance(r, Header):
-                w.start(profile=r.profile, library=r.library)
-                started = True
-                continue
-            if not started:
-                w.start(profile="", library="touchrig recover")
-                started = True
-            if isinstance(r, Schema):
-                if r.id not in schema_map:
-                    schema_map[r.id] = w.register_schema(r.name, r.encoding, r.data)
-            elif isinstance(r, Channel):
-                if r.id not in channel_map:
-                    channel_map[r.id] = w.register_channel(
-                        r.topic, r.message_encoding, schema_map.get(r.schema_id, 0),
-                        dict(r.metadata))
-            elif isinstance(r, Message):
-                cid = channel_map.get(r.channel_id)
-                if cid is None:
-                    continue
-                w.add_message(cid, r.log_time, r.data, r.publish_time, r.sequence)
-                n += 1
-                last = r.log_time if last is None else max(last, r.log_time)
-            elif isinstance(r, Metadata):
-                w.add_metadata(r.name, dict(r.metadata))
-            elif isinstance(r, Attachment):
-                w.add_attachment(r.log_time, r.create_time, r.name, r.media_type, r.data)
-        if not started:
-            w.start(profile="", library="touchrig recover")
+        got = copy_records(src, w, library="touchrig recover")
         w.add_metadata("recovered", {"source": str(src),
-                                     "truncated_at": str(state.truncated_at),
-                                     "error": state.error})
+                                     "truncated_at": str(got["truncated_at"]),
+                                     "error": got["error"]})
         w.finish()  # type: ignore[no-untyped-call]
-    return RecoverReport(Path(src), dst, n, state.finalized, state.truncated_at, last)
+    return RecoverReport(Path(src), dst, got["messages"], got["finalized"],
+                         got["truncated_at"], got["last_log_ns"])
