@@ -116,6 +116,8 @@ class Scene:
         self._lock = threading.RLock()
         self._segments: list[tuple[float, Any, int]] = []  # (start t, motion, trial index)
         self._prepared: dict[int, Motion] = {}
+        self._pending: set[int] = set()  # trials the preparer has still to script
+        self._ready = threading.Condition(self._lock)
         self._prepare_thread: threading.Thread | None = None
         self.clocks: dict[str, dict[str, Any]] = {}
         self.trials: list[dict[str, Any]] = []
@@ -144,6 +146,8 @@ class Scene:
     def prepare(self, specs: Iterable[TrialSpec]) -> None:
         """Script the trials ahead, on a background thread (a trial waits for its script)."""
         todo = list(specs)
+        with self._lock:
+            self._pending.update(s.index for s in todo)
 
         def work() -> None:
             for spec in todo:
@@ -152,9 +156,12 @@ class Scene:
                 except Exception:
                     log.exception("scene: trial %d (%s) cannot be scripted", spec.index,
                                   spec.gesture)
-                    continue
-                with self._lock:
-                    self._prepared.setdefault(spec.index, motion)
+                    motion = None
+                with self._ready:
+                    if motion is not None:
+                        self._prepared.setdefault(spec.index, motion)
+                    self._pending.discard(spec.index)
+                    self._ready.notify_all()
 
         self._prepare_thread = threading.Thread(target=work, name="scene-prepare",
                                                 daemon=True)
@@ -162,7 +169,9 @@ class Scene:
 
     def begin_trial(self, spec: TrialSpec, at: float | None = None) -> Motion:
         """Start performing ``spec`` at scene time ``at`` (now by default)."""
-        with self._lock:
+        with self._ready:
+            # the preparer is scripting this trial: wait for it rather than script it twice
+            self._ready.wait_for(lambda: spec.index not in self._pending, timeout=60.0)
             motion = self._prepared.pop(spec.index, None)
         if motion is None:
             motion = self._build(spec)
