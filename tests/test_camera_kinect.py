@@ -219,9 +219,11 @@ def test_device_timestamps_step_by_the_frame_period_with_the_drift(
     for c in caps:
         model.add(c.color_timestamp_usec * 1000, c.color_system_timestamp_nsec)
     est = model.estimate()
-    # about 40 frames over 1.5 s on a shared machine: the host side is loose, but the sign
-    # and the size of a 2 % clock error stand out from zero
-    assert est.skew_ppm == pytest.approx(1e6 * (1 / 1.02 - 1), abs=10000)
+    # About 40 frames over 1.5 s, each rendered in 20-30 ms on a shared machine: a 30 ms
+    # spread of delivery over 1.5 s is a 2 % slope error, as large as the drift itself. So
+    # the host side only shows the sign and order of a 2 % clock error (the device side is
+    # checked exactly above; the clock model has its own tests in tests/test_clock.py).
+    assert -80_000 < est.skew_ppm < -4_000
 
 
 # -- the driver on the emulator ------------------------------------------------------------
