@@ -200,10 +200,14 @@ def test_oscillator_drift_shows_in_the_derived_device_time() -> None:
     with quick("em-drift", url, {"rate_hz": 200}) as dev:
         dev.start()
         poses = by_stream(read_for(dev, 2.0))["pose"]
-    dev_s = np.array([s.device_time_ns for s in poses]) / 1e9
-    host_s = np.array([s.host_time_ns for s in poses]) / 1e9
-    slope = np.polyfit(host_s - host_s[0], dev_s - dev_s[0], 1)[0]
-    ppm = (slope - 1) * 1e6
+    # The lower envelope of arrival against device time, as the session fits it: a least-
+    # squares slope over 2 s is pulled by a loaded host's scheduling delays (seen: 2763 ppm).
+    from acquire.clock import ClockModel
+
+    model = ClockModel()
+    for s in poses:
+        model.add(s.device_time_ns, s.host_time_ns)
+    ppm = -model.estimate().skew_ppm  # host per device time is short by the drift
     assert 600 < ppm < 1400, f"the unit measured {ppm:.0f} ppm fast, expected about 1000"
 
 
