@@ -48,20 +48,20 @@ def test_emulator_drops_show_as_sequence_gaps_and_nothing_else_is_lost() -> None
 
 
 def test_device_clock_drifts_as_configured() -> None:
+    from acquire.clock import ClockModel
+
     cls = get_plugin("sim-signal")
+    model = ClockModel()
     with cls("s", "sim://sim-signal?drift_ppm=500&burst_ms=0&drop_prob=0", {"rate_hz": 500}) \
             as dev:
         dev.start()
-        first = dev.read(1.0)
-        assert first is not None
-        last = first
         end = time.monotonic() + 2.0
         while time.monotonic() < end:
             if (s := dev.read(0.1)) is not None:
-                last = s
-    dev_span = last.device_time_ns - first.device_time_ns
-    host_span = last.host_time_ns - first.host_time_ns
-    ppm = (dev_span / host_span - 1) * 1e6
+                model.add(s.device_time_ns, s.host_time_ns)
+    # the lower envelope, as the session fits it (two end points alone carry the host's
+    # scheduling jitter); host time per device time is short by the drift
+    ppm = -model.estimate().skew_ppm
     assert 200 < ppm < 800, f"device clock ran {ppm:.0f} ppm fast, expected about 500"
 
 
