@@ -26,9 +26,9 @@ from __future__ import annotations
 
 import argparse
 import fractions
+import sys
 import tempfile
 import time
-import zlib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -36,6 +36,9 @@ import numpy as np
 
 from acquire.import_kinect import import_recording
 from devices.kinect.mkv import open_recording
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository, for tests/
+from tests.kinect_synth import give_b16g
 
 FIXTURE = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "azure-kinect" \
     / "recording.mkv"
@@ -66,37 +69,6 @@ def best_time(fn: Callable[[], object], repeat: int, best_of: int) -> tuple[floa
         wall = min(wall, (time.perf_counter() - t0) / repeat)
         cpu = min(cpu, (time.process_time() - c0) / repeat)
     return wall, cpu
-
-
-def _vint_at(data: bytearray, pos: int) -> tuple[int, int]:
-    first = data[pos]
-    length = 9 - first.bit_length()
-    value = first & ((0x80 >> (length - 1)) - 1)
-    for b in data[pos + 1:pos + length]:
-        value = (value << 8) | b
-    return value, length
-
-
-def _give_b16g(path: Path) -> None:
-    """FFmpeg writes 16-bit raw tracks without a FourCC; give them k4arecorder's ``b16g``."""
-    data = bytearray(path.read_bytes())
-    pos = 0
-    while True:
-        pos = data.find(b"\x16\x54\xae\x6b", pos + 1)
-        if data[pos - 3:pos - 1] != b"\x53\xab":
-            break
-    size, sl = _vint_at(data, pos + 4)
-    start, end = pos + 4 + sl, pos + 4 + sl + size
-    p = start
-    while (i := data.find(b"\x63\xa2", p, end)) >= 0:
-        csize, cl = _vint_at(data, i + 2)
-        bmp = i + 2 + cl
-        if csize >= 40 and data[bmp + 14:bmp + 16] == b"\x10\x00":
-            data[bmp + 16:bmp + 20] = b"b16g"
-        p = bmp + csize
-    if data[start] == 0xBF:
-        data[start + 2:start + 6] = zlib.crc32(bytes(data[start + 6:end])).to_bytes(4, "little")
-    path.write_bytes(bytes(data))
 
 
 def build_30fps(src: Path, out: Path, seconds: float) -> Path:
@@ -137,7 +109,7 @@ def build_30fps(src: Path, out: Path, seconds: float) -> Path:
             pkt.pts = pkt.dts = t_ms
             c.mux(pkt)
     c.close()
-    _give_b16g(out)
+    give_b16g(out)
     return out
 
 
