@@ -1,0 +1,1 @@
+"""Importers: exports of instruments recorded outside touchrig, written into a session file."""
