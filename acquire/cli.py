@@ -117,7 +117,7 @@ def cmd_devices(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     from acquire.config import RigError, load_rig
-    from acquire.protocol import plan_trials
+    from acquire.trials import plan_trials
 
     try:
         rig = load_rig(args.rig)
@@ -321,7 +321,7 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 
 def cmd_import_mat(args: argparse.Namespace) -> int:
-    from acquire.import_tactarray import import_csv
+    from acquire.importers.tactarray import import_csv
     from devices.errors import TouchrigError
 
     align: float | str = "auto" if args.offset is None else float(args.offset)

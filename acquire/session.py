@@ -39,7 +39,7 @@ from typing import Any, Protocol
 from acquire import __version__
 from acquire.clock import ClockModel, SessionClock
 from acquire.config import LoadedRig
-from acquire.protocol import Trial, cue_text, plan_trials
+from acquire.trials import Trial, cue_text, plan_trials
 from acquire.store import SessionWriter, StoreError
 from devices.base import Calibrated, Device, HasEvents, Sample, StreamSpec
 from devices.errors import DeviceDisconnectedError, DeviceError

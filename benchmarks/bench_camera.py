@@ -40,7 +40,7 @@ from devices import registry
 log = logging.getLogger("bench_camera")
 
 # until the registry line lands (a no-op once it has)
-registry.BUILTIN.setdefault("azure-kinect", "devices.kinect.live:AzureKinect")
+registry.BUILTIN.setdefault("azure-kinect", "devices.kinect.device:AzureKinect")
 
 URL = "sim://azure-kinect?seed=1"
 
@@ -122,7 +122,7 @@ def emulator_alone(seconds: float) -> dict[str, Any]:
 
 
 def driver_only(seconds: float) -> dict[str, Any]:
-    from devices.kinect.live import AzureKinect
+    from devices.kinect.device import AzureKinect
     from devices.sim.scene import Scene
 
     scene = Scene(seed=1, devices=["kinect"])

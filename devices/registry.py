@@ -37,8 +37,8 @@ BUILTIN: dict[str, str] = {
     "trakstar": "devices.trakstar.device:TrakStar",
     "can": "devices.can.device:CanBus",
     "tactarray": "devices.tactarray.device:TactArray",
-    "kinect-recording": "devices.kinect.recording:KinectRecording",
-    "azure-kinect": "devices.kinect.live:AzureKinect",
+    "kinect-recording": "devices.kinect.recording:KinectRecordingDevice",
+    "azure-kinect": "devices.kinect.device:AzureKinect",
     "oak": "devices.oak.device:OakCamera",
 }
 

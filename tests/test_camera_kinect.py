@@ -27,14 +27,14 @@ from devices.errors import (
     SettingsError,
 )
 from devices.kinect import emulator as kemu
-from devices.kinect.live import AzureKinect
+from devices.kinect.device import AzureKinect
 from tests.device_contract import DeviceContract
 
 
 @pytest.fixture(autouse=True)
 def _registered(monkeypatch: pytest.MonkeyPatch) -> None:
     """The plugin under its registry name until the registry line lands."""
-    monkeypatch.setitem(registry.BUILTIN, "azure-kinect", "devices.kinect.live:AzureKinect")
+    monkeypatch.setitem(registry.BUILTIN, "azure-kinect", "devices.kinect.device:AzureKinect")
 
 
 class TestAzureKinectContract(DeviceContract):

@@ -22,7 +22,7 @@ from tests.test_kinect_mkv import make_k4a_mkv
 
 FIXTURE = (Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "azure-kinect"
            / "recording.mkv")
-TARGET = "devices.kinect.recording:KinectRecording"
+TARGET = "devices.kinect.recording:KinectRecordingDevice"
 #: The fixture's DateUTC, 2020-08-31T15:20:37Z, in ns since the epoch.
 FIXTURE_START_NS = 1_598_887_237_000_000_000
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from acquire.config import load_rig
-from acquire.protocol import plan_trials
+from acquire.trials import plan_trials
 from devices.sim import Arm, ArmSurface, Hand, HandPose, Scene, TrialSpec, measure_contact
 from devices.sim.gestures import LEVELS
 from devices.sim.hand import JOINT_NAMES

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acquire.import_tactarray import CsvImportError, dtw_residual, import_csv, read_csv
+from acquire.importers.tactarray import CsvImportError, dtw_residual, import_csv, read_csv
 from acquire.store import SessionWriter
 from devices.base import StreamSpec
 from devices.schemas import event

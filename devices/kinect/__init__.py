@@ -9,7 +9,7 @@
   numpy: pixel and depth to 3-D point, point to pixel, depth registered to colour and colour to
   depth (the SDK's transformation engine fails on a headless machine; this does not need it).
 - :mod:`devices.kinect.recording` is the ``kinect-recording`` device plugin: a recording played
-  as the camera of a rig. Its class is ``devices.kinect.recording.KinectRecording`` (the
+  as the camera of a rig. Its class is ``devices.kinect.recording.KinectRecordingDevice`` (the
   registry's name); ``KinectRecording`` here is the file reader of :mod:`devices.kinect.mkv`.
 """
 

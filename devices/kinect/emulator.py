@@ -1,7 +1,7 @@
 """Camera emulator of the Azure Kinect DK: ``sim://azure-kinect?seed=1&...``.
 
 The emulator stands where the Azure Kinect SDK stands: :func:`KinectEmulator.pyk4a` returns an
-object with the names and methods of the ``pyk4a`` module that :mod:`devices.kinect.live` uses
+object with the names and methods of the ``pyk4a`` module that :mod:`devices.kinect.device` uses
 (``Config``, ``PyK4A``, ``connected_device_count``, the enums and exceptions), so the driver
 code that records a real camera on the bench is the code that runs against the emulator in CI.
 No USB is emulated.

@@ -55,7 +55,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "STREAMS",
     "Item",
-    "KinectRecording",
+    "KinectRecordingDevice",
     "KinectRecordingSettings",
     "recording_items",
     "recording_path",
@@ -266,7 +266,7 @@ class KinectRecordingSettings(DeviceSettings):
     cache_mb: float = Field(256.0, ge=0.0)
 
 
-class KinectRecording(Device):
+class KinectRecordingDevice(Device):
     """An Azure Kinect recording (``k4arecorder`` MKV) played as a camera; no SDK needed.
 
     Device time is the recording's own device clock (microseconds); when looping, each pass

@@ -9,5 +9,5 @@ Pressure Profile Systems publish no protocol or SDK, so the plugin has four room
 - ``calibration`` and ``geometry``: raw counts to pressure per element, and where each element
   lies on the forearm, for contact area, force and centre of pressure in the arm frame;
 - ``emulator``: the mat on the virtual scene, the reference sender of the bridge format and a
-  writer of CSV exports; :mod:`acquire.import_tactarray` imports such exports into a session.
+  writer of CSV exports; :mod:`acquire.importers.tactarray` imports such exports into a session.
 """

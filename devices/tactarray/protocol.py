@@ -34,7 +34,7 @@ A bridge sends the counter of every frame the mat produced, so that touchrig can
 frames lost between the mat and the bridge (counter gaps) as well as those lost on the way.
 
 The module also holds :class:`CsvLayout`, the configurable layout of Chameleon TVR CSV
-exports that the emulator writes and :mod:`acquire.import_tactarray` reads.
+exports that the emulator writes and :mod:`acquire.importers.tactarray` reads.
 """
 
 from __future__ import annotations

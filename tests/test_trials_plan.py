@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from acquire.config import ProtocolConfig
-from acquire.protocol import cue_text, plan_trials
+from acquire.trials import cue_text, plan_trials
 
 
 def proto(**kw) -> ProtocolConfig:
