@@ -37,6 +37,8 @@ from enum import IntEnum, StrEnum
 
 import numpy as np
 
+from devices.framing import seek_marker
+
 __all__ = [
     "ASCII_BYTES",
     "BAUDRATES",
@@ -365,18 +367,12 @@ class CommandParser:
         out: list[CommandFrame | ProtocolQuery | Legacy1401Command] = []
         pos = 0
         while True:
-            a = buf.find(COMMAND_START, pos)
-            q = buf.find(PROTOCOL_QUERY, pos)
-            starts = [i for i in (a, q) if i >= 0]
-            if not starts:
-                keep = _partial_suffix(buf, pos, (COMMAND_START, PROTOCOL_QUERY))
-                self.garbage_bytes += len(buf) - pos - keep
-                pos = len(buf) - keep
+            start, skipped = seek_marker(buf, pos, COMMAND_START, PROTOCOL_QUERY)
+            self.garbage_bytes += skipped
+            pos += skipped
+            if start is None:
                 break
-            start = min(starts)
-            self.garbage_bytes += start - pos
-            pos = start
-            if start == q:
+            if buf.startswith(PROTOCOL_QUERY, start):
                 out.append(ProtocolQuery())
                 pos += len(PROTOCOL_QUERY)
                 continue
@@ -424,18 +420,6 @@ class CommandParser:
             return None, 0
         data = struct.unpack_from(f">{n_data}I", buf, body + 8)
         return CommandFrame(code, tuple(data)), 12 + 4 * n_data
-
-
-def _partial_suffix(buf: bytearray, pos: int, markers: Iterable[bytes]) -> int:
-    """Length of the longest tail of ``buf[pos:]`` that may begin one of ``markers``."""
-    best = 0
-    tail_len = len(buf) - pos
-    for m in markers:
-        for k in range(min(len(m) - 1, tail_len), best, -1):
-            if buf[len(buf) - k:] == m[:k]:
-                best = k
-                break
-    return best
 
 
 # -- replies ---------------------------------------------------------------------------------

@@ -26,6 +26,8 @@ import zlib
 from dataclasses import dataclass
 from enum import IntEnum
 
+from devices.framing import seek_marker
+
 __all__ = [
     "HEADER",
     "MAX_PAYLOAD",
@@ -109,15 +111,11 @@ class FrameParser:
         pos = 0
         n = len(buf)
         while True:
-            start = buf.find(SYNC, pos)
-            if start < 0:
-                # keep a trailing A5 that may begin the next sync word
-                keep = 1 if n and buf[-1] == SYNC[0] else 0
-                self.garbage_bytes += n - pos - keep
-                pos = n - keep
+            start, skipped = seek_marker(buf, pos, SYNC)
+            self.garbage_bytes += skipped
+            pos += skipped
+            if start is None:  # a trailing A5 may begin the next sync word: kept
                 break
-            self.garbage_bytes += start - pos
-            pos = start
             if n - pos < _HEADER_END:
                 break
             kind, stream, seq, dev_us, length = HEADER.unpack_from(buf, pos + 2)

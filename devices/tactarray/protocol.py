@@ -48,6 +48,8 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from devices.framing import seek_marker
+
 __all__ = [
     "HEADER",
     "HEADER_SIZE",
@@ -239,19 +241,11 @@ class FrameParser:
         pos = 0
         n = len(buf)
         while True:
-            start = buf.find(MAGIC, pos)
-            if start < 0:
-                # keep a tail that may be the beginning of the next magic
-                keep = 0
-                for k in range(min(len(MAGIC) - 1, n - pos), 0, -1):
-                    if buf[n - k:] == MAGIC[:k]:
-                        keep = k
-                        break
-                self.garbage_bytes += n - pos - keep
-                pos = n - keep
+            start, skipped = seek_marker(buf, pos, MAGIC)
+            self.garbage_bytes += skipped
+            pos += skipped
+            if start is None:  # a tail that may begin the next magic is kept
                 break
-            self.garbage_bytes += start - pos
-            pos = start
             if n - pos < HEADER_SIZE:
                 break
             (_, version, vtype, units, _flags, counter, t_us, rows, cols,
