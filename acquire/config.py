@@ -398,7 +398,7 @@ def _check_plugins(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any
                    key_marks: Mapping[Path_, Any]) -> Iterator[RigIssue]:
     from devices.errors import DeviceNotAvailableError, PluginNotFoundError, TransportURLError
     from devices.registry import get_plugin
-    from devices.transport import emulator_class, parse_url
+    from devices.urls import parse_url
 
     for i, dev in _items(data, "devices"):
         plugin = dev.get("plugin")
@@ -434,11 +434,31 @@ def _check_plugins(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any
             try:
                 parsed = parse_url(url)
                 if parsed.scheme == "sim":
-                    emulator_class(parsed.target).parse_options(
+                    _emulator_of(cls, parsed.target).parse_options(
                         {k: v[-1] for k, v in parsed.options.items()})
-            except (TransportURLError, PluginNotFoundError) as err:
+            except (TransportURLError, DeviceNotAvailableError) as err:
                 line, col = _lookup(marks, ("devices", i, "url"))
                 yield RigIssue(file, line, col, f"devices[{i}].url", str(err))
+
+
+def _emulator_of(cls: Any, target: str) -> Any:
+    """The emulator class ``sim://<target>`` starts for a device of plugin class ``cls``.
+
+    Raises
+    ------
+    TransportURLError
+        When ``target`` is not the device's plugin, or the plugin has no emulator.
+    """
+    from devices.errors import TransportURLError
+
+    if target != cls.plugin:
+        raise TransportURLError(f"sim://{target} names the emulator of '{target}', but the "
+                                f"device is plugin '{cls.plugin}'; give sim://{cls.plugin}")
+    emulator = cls.emulator_class()
+    if emulator is None:
+        raise TransportURLError(f"plugin '{target}' has no emulator; sim://{target} is not "
+                                "available")
+    return emulator
 
 
 def load_rig(path: str | Path, *, check_plugins: bool = True) -> LoadedRig:

@@ -39,11 +39,11 @@ from typing import Any, Protocol
 from acquire import __version__
 from acquire.clock import ClockModel, SessionClock
 from acquire.config import LoadedRig
-from acquire.trials import Trial, cue_text, plan_trials
 from acquire.store import SessionWriter, StoreError
+from acquire.trials import Trial, cue_text, plan_trials
 from devices.base import Calibrated, Device, HasEvents, Sample, StreamSpec
 from devices.errors import DeviceDisconnectedError, DeviceError
-from devices.registry import get_plugin
+from devices.factory import make_device
 from devices.schemas import Schema, event, json_schema
 
 log = logging.getLogger(__name__)
@@ -348,8 +348,7 @@ class Session:
             return self._devices
         out = []
         for d in self.cfg.devices:
-            cls = get_plugin(d.plugin)
-            out.append(cls(d.name, d.url, d.settings, sim=self.sim))
+            out.append(make_device(d.plugin, d.name, d.url, d.settings, sim=self.sim))
         return out
 
     def _open_file(self) -> None:

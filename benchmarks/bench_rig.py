@@ -25,7 +25,7 @@ from threadcpu import ThreadCpu, by_role
 
 from acquire.config import load_rig
 from acquire.session import Session
-from devices.registry import get_plugin
+from devices.factory import make_device
 from processing.load import scan
 
 
@@ -33,7 +33,7 @@ def baseline(rig_path: str, seconds: float) -> dict[str, float]:
     """Bare driver loops, one thread per device, no store."""
     cfg = load_rig(rig_path).config
     cpu = ThreadCpu(by_role)
-    devices = [get_plugin(d.plugin)(d.name, d.url, d.settings) for d in cfg.devices]
+    devices = [make_device(d.plugin, d.name, d.url, d.settings) for d in cfg.devices]
     stop = threading.Event()
     counts: dict[str, int] = defaultdict(int)
 

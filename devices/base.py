@@ -3,35 +3,48 @@
 A device is handed a name (the rig's), a transport URL and validated settings. It describes
 its streams before it reads (:meth:`Device.describe`), then goes through
 ``open -> start -> read* -> stop -> close``. The base class owns the state machine, the
-timeout loop, the ``replay://`` path and the clean-up; a driver implements the ``_``-prefixed
-hooks. ``close`` is idempotent and safe after a failed ``open``.
+timeout loop, reconnection and the clean-up; a driver implements the ``_``-prefixed hooks.
+``close`` is idempotent and safe after a failed ``open``. A recording played back as a device
+(``replay://``) is a device of its own (:mod:`devices.replay`), built by
+:func:`devices.factory.make_device`; drivers never see such URLs.
 """
 
 from __future__ import annotations
 
 import abc
+import importlib
 import logging
 import time
 import warnings
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, ClassVar, Protocol, Self, runtime_checkable
+from typing import Any, ClassVar, Protocol, Self, TypeVar, runtime_checkable
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from devices.errors import DeviceError, DeviceInitError, SettingsError, TouchrigError
+from devices.errors import (
+    DeviceDisconnectedError,
+    DeviceError,
+    DeviceInitError,
+    SettingsError,
+    TouchrigError,
+)
 from devices.schemas import Schema
+from devices.transport import Transport, open_transport
+from devices.urls import parse_url
 
 log = logging.getLogger(__name__)
+
+#: A driver's decoded frame type (protocol frames before they become samples).
+F = TypeVar("F")
 
 __all__ = [
     "Calibrated",
     "Device",
     "DeviceSettings",
     "HasEvents",
-    "HasHardwareClock",
     "Sample",
     "StreamSpec",
 ]
@@ -61,6 +74,10 @@ class StreamSpec:
         Coordinate frame the data are expressed in, if any.
     description
         One line for humans.
+    device_time_derived
+        True when the stream's ``device_time_ns`` is not the instrument's clock but computed
+        (the sample index over the nominal rate, or the host's receive time); recorded in the
+        channel metadata of the session file.
     """
 
     name: str
@@ -69,6 +86,7 @@ class StreamSpec:
     units: Mapping[str, str] = field(default_factory=dict)
     frame_id: str = ""
     description: str = ""
+    device_time_derived: bool = False
 
 
 @dataclass(slots=True)
@@ -98,13 +116,6 @@ class Sample:
     host_time_ns: int
     payload: Any
     device_time_derived: bool = False
-
-
-@runtime_checkable
-class HasHardwareClock(Protocol):
-    """A device whose samples carry the instrument's own clock."""
-
-    def clock_resolution_ns(self) -> int: ...
 
 
 @runtime_checkable
@@ -174,9 +185,11 @@ class Device(abc.ABC):
         self.url: str = resolved
         self.settings = self.validate_settings(settings or {}, device=name)
         self.sim = sim
-        self.transport: Any = None
-        self._replay: Any = None
+        self._transport: Transport | None = None
         self._pending: deque[Sample] = deque()
+        # decoded frames that arrived with a command reply, and when (see _keep_early)
+        self._early: list[Any] = []
+        self._early_host_ns = 0
         self._state = "closed"
         self._ever_opened = False
 
@@ -217,16 +230,58 @@ class Device(abc.ABC):
         """Whether the plugin can run on this machine, and why not."""
         return True, "pure Python"
 
+    @classmethod
+    def emulator_class(cls) -> type[Any] | None:
+        """The class that ``sim://<plugin>`` starts (imported from :attr:`emulator`), if any.
+
+        Raises
+        ------
+        DeviceNotAvailableError
+            When the emulator's module does not import.
+        """
+        if not cls.emulator:
+            return None
+        module, _, name = cls.emulator.partition(":")
+        try:
+            found: type[Any] = getattr(importlib.import_module(module), name)
+        except Exception as err:
+            from devices.errors import DeviceNotAvailableError
+
+            raise DeviceNotAvailableError(
+                cls.plugin, f"the emulator {cls.emulator} does not load: {err}",
+                setting="url", fix="Use the instrument's own URL, or repair the plugin") \
+                from err
+        return found
+
+    # -- the transport -----------------------------------------------------------------
+
+    @property
+    def transport(self) -> Transport:
+        """The transport the base opened from the URL (a driver without one may set its own).
+
+        Raises
+        ------
+        DeviceDisconnectedError
+            When none is open (before ``open``, after ``close``, or a plugin without one).
+        """
+        if self._transport is None:
+            raise DeviceDisconnectedError(self.name, f"{self.url} is not open",
+                                          fix="open() the device first")
+        return self._transport
+
+    @transport.setter
+    def transport(self, value: Transport | None) -> None:
+        self._transport = value
+
+    @property
+    def has_transport(self) -> bool:
+        """Whether a transport is open."""
+        return self._transport is not None
+
     # -- description -------------------------------------------------------------------
 
     def describe(self) -> list[StreamSpec]:
         """The streams this device will publish, before it reads anything."""
-        if self.url.startswith("replay://"):
-            if self._replay is None:
-                from devices.replay import ReplaySource
-
-                self._replay = ReplaySource(self.url, device=self.name)
-            return list(self._replay.specs)
         return self._describe()
 
     @abc.abstractmethod
@@ -256,19 +311,14 @@ class Device(abc.ABC):
             return
         self._ever_opened = True
         try:
-            if self.url.startswith("replay://"):
-                self.describe()
-                self._replay.open()
-            elif not self.needs_transport:
-                self._open()
-            else:
-                from devices.transport import open_transport
-
+            if self.needs_transport:
+                sim = parse_url(self.url).scheme == "sim"
                 self.transport = open_transport(
-                    self.url, device=self.name, plugin=self.plugin, sim=self.sim,
+                    self.url, device=self.name, plugin=self.plugin,
+                    emulator=self.emulator_class() if sim else None, sim=self.sim,
                     serial_defaults=self.serial_defaults(),
                 )
-                self._open()
+            self._open()
         except BaseException as err:
             self._safe_close()
             if isinstance(err, TouchrigError | KeyboardInterrupt):
@@ -283,10 +333,7 @@ class Device(abc.ABC):
             self.open()
         if self._state == "started":
             return
-        if self._replay is not None:
-            self._replay.start()
-        else:
-            self._start()
+        self._start()
         self._state = "started"
 
     def read(self, timeout_s: float = 0.1) -> Sample | None:
@@ -304,10 +351,7 @@ class Device(abc.ABC):
         deadline = time.monotonic() + timeout_s
         while True:
             remaining = max(0.0, deadline - time.monotonic())
-            if self._replay is not None:
-                got: Sequence[Sample] = self._replay.read(remaining)
-            else:
-                got = self._read_internal(remaining)
+            got = self._read_internal(remaining)
             if got:
                 self._pending.extend(got)
                 return self._pending.popleft()
@@ -315,19 +359,21 @@ class Device(abc.ABC):
                 return None
 
     def reconnect(self) -> None:
-        """Reopen the transport after a disconnect, configure and restart the instrument.
+        """Reconnect after a disconnect or a stall and restart acquisition.
+
+        What reconnecting means is the driver's :meth:`_reconnect`; samples and frames held
+        from before are dropped first.
 
         Raises
         ------
         DeviceError
-            When the port is still gone; the caller retries with backoff.
+            When the device is still gone; the caller retries with backoff.
         """
-        if self.transport is None:
+        if not self._ever_opened:
             raise DeviceInitError(self.name, "cannot reconnect a device that was never opened")
         self._pending.clear()
-        self.transport.reopen()
-        self._open()
-        self._start()
+        self._early = []
+        self._reconnect()
         self._state = "started"
 
     def stop(self) -> None:
@@ -335,9 +381,9 @@ class Device(abc.ABC):
         if self._state != "started":
             return
         try:
-            if self._replay is None:
-                self._stop()
+            self._stop()
         finally:
+            self._early = []  # frames kept from this run do not belong to the next
             self._state = "open"
 
     def close(self) -> None:
@@ -351,22 +397,64 @@ class Device(abc.ABC):
 
     def _safe_close(self) -> None:
         try:
-            if self._state != "closed" or self.transport is not None:
+            if self._state != "closed" or self._transport is not None:
                 try:
                     self._close()
                 except Exception as err:
                     log.warning("%s: driver close failed: %s", self.name, err)
         finally:
-            if self.transport is not None:
+            if self._transport is not None:
                 try:
-                    self.transport.close()
+                    self._transport.close()
                 except Exception as err:
                     log.warning("%s: transport close failed: %s", self.name, err)
-                self.transport = None
-            if self._replay is not None:
-                self._replay.close()
+                self._transport = None
             self._pending.clear()
+            self._early = []
             self._state = "closed"
+
+    # -- helpers for drivers -----------------------------------------------------------
+
+    def _hold(self, samples: Iterable[Sample]) -> None:
+        """Publish ``samples`` before anything read next (the first capture after a restart,
+        a transform the driver states itself)."""
+        self._pending.extend(samples)
+
+    def _keep_early(self, frames: Sequence[Any], host_ns: int | None = None) -> None:
+        """Keep decoded frames that arrived with a command reply (the first data after a
+        ``START``): they belong to the run that follows, and :meth:`_early_or_read` returns
+        them before reading again.
+
+        Parameters
+        ----------
+        frames
+            The driver's decoded frames, in arrival order.
+        host_ns
+            When their bytes arrived (``time.monotonic_ns()``); now when None.
+        """
+        self._early = list(frames)
+        self._early_host_ns = time.monotonic_ns() if host_ns is None else host_ns
+
+    def _early_or_read(self, timeout_s: float, parse: Callable[[bytes], Sequence[F]],
+                       max_bytes: int = 1 << 20) -> tuple[Sequence[F], int] | None:
+        """The frames kept by :meth:`_keep_early`, else those ``parse`` makes of what the
+        transport delivers within ``timeout_s``.
+
+        Returns
+        -------
+        (frames, host_ns) or None
+            The frames with the arrival time of their bytes (``time.monotonic_ns()``); None
+            when no byte arrived.
+        """
+        if self._early:
+            frames: Sequence[F] = self._early
+            self._early = []
+            return frames, self._early_host_ns
+        data = self.transport.read(max_bytes, timeout_s)
+        host_ns = time.monotonic_ns()
+        if not data:
+            return None
+        return parse(data), host_ns
 
     # -- driver hooks ------------------------------------------------------------------
 
@@ -385,6 +473,22 @@ class Device(abc.ABC):
     @abc.abstractmethod
     def _read_internal(self, timeout_s: float) -> Sequence[Sample]:
         """Driver hook: samples that arrived within ``timeout_s`` (may be empty)."""
+
+    def _reconnect(self) -> None:
+        """Driver hook of :meth:`reconnect`: reopen the transport, configure and restart.
+
+        Drivers without a transport (a bus, a camera SDK) override it.
+
+        Raises
+        ------
+        DeviceError
+            When the device is still gone.
+        """
+        if self._transport is None:
+            raise DeviceInitError(self.name, "cannot reconnect: the transport is closed")
+        self._transport.reopen()
+        self._open()
+        self._start()
 
     # -- context manager ---------------------------------------------------------------
 

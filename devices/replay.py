@@ -6,6 +6,11 @@ possible). The bytes are written again unchanged, under the schema they were rec
 so a replayed stream is the recorded stream. Without ``topic``, every topic of the recorded
 device with the same rig name (``/<device>/...``) is replayed.
 
+A replayed device is a :class:`ReplayDevice`, not the recorded plugin's driver: the factory
+(:func:`devices.factory.make_device`) builds one for a ``replay://`` URL, with the recorded
+plugin's settings validated (and recorded) as they would be for the instrument. This is the
+only module besides the URL layer and the factory that knows the ``replay://`` scheme.
+
 This module reads MCAP directly (it must not import ``processing``).
 """
 
@@ -14,21 +19,36 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 
-from devices.base import Sample, StreamSpec
+from devices.base import Device, Sample, StreamSpec
 from devices.errors import DeviceInitError, DeviceNotFoundError, TransportURLError
 from devices.schemas import Encoded, RecordedSchema
-from devices.transport import parse_url
+from devices.sessionfile import (
+    CH_DEVICE_TIME,
+    CH_FRAME_ID,
+    CH_NOMINAL_RATE_HZ,
+    CH_UNITS,
+    DEVICE_TIME_DERIVED,
+)
+from devices.urls import parse_url
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ReplaySource"]
+__all__ = ["REPLAY_SCHEME", "ReplayDevice", "ReplaySource", "is_replay_url"]
+
+#: The URL scheme of a recording played back as a device.
+REPLAY_SCHEME = "replay"
+
+
+def is_replay_url(url: str | None) -> bool:
+    """Whether ``url`` names a recording to play back (``replay://FILE.mcap...``)."""
+    return bool(url) and str(url).lower().startswith(f"{REPLAY_SCHEME}://")
 
 
 def _records(path: Path) -> Iterator[Any]:
@@ -40,7 +60,7 @@ def _records(path: Path) -> Iterator[Any]:
 
 
 class ReplaySource:
-    """Serves recorded messages as samples; used by :class:`devices.base.Device`."""
+    """Serves recorded messages as samples; the reader behind :class:`ReplayDevice`."""
 
     def __init__(self, url: str, *, device: str) -> None:
         parsed = parse_url(url)
@@ -78,15 +98,16 @@ class ReplaySource:
             parts = ch.topic.strip("/").split("/", 1)
             name = parts[1] if len(parts) > 1 else parts[0]
             self.stream_of[cid] = name
-            rate = ch.metadata.get("nominal_rate_hz")
+            rate = ch.metadata.get(CH_NOMINAL_RATE_HZ)
             specs.append(StreamSpec(
                 name,
                 RecordedSchema(sch.name if sch else "", sch.encoding if sch else "",
                                ch.message_encoding, sch.data if sch else b""),
                 float(rate) if rate else None,
-                json.loads(ch.metadata.get("units") or "{}"),
-                ch.metadata.get("frame_id", ""),
+                json.loads(ch.metadata.get(CH_UNITS) or "{}"),
+                ch.metadata.get(CH_FRAME_ID, ""),
                 f"replayed from {self.path.name} {ch.topic}",
+                device_time_derived=ch.metadata.get(CH_DEVICE_TIME) == DEVICE_TIME_DERIVED,
             ))
         self.specs = specs
         self._it: Iterator[Any] | None = None
@@ -142,3 +163,62 @@ class ReplaySource:
 
     def close(self) -> None:
         self._it = None
+
+
+class ReplayDevice(Device):
+    """A recording played back as the device of a rig (``replay://FILE.mcap?...``).
+
+    Parameters
+    ----------
+    name
+        The rig's name for the device; without ``topic`` options the streams recorded under
+        ``/<name>/...`` are replayed.
+    url
+        ``replay://FILE.mcap?topic=/laser/distance&speed=1&loop=0``.
+    settings
+        The recorded plugin's settings, validated against ``recorded`` (a rig switched from
+        the instrument to a recording keeps its settings) and written to the session
+        metadata as given.
+    recorded
+        The plugin class of the instrument that was recorded.
+    sim
+        Unused (a replay needs no simulation); accepted like every device's.
+
+    Raises
+    ------
+    SettingsError
+        When ``settings`` are not valid settings of ``recorded``.
+    DeviceNotFoundError
+        When the file does not exist (raised by :meth:`describe` and :meth:`open`).
+    """
+
+    plugin: ClassVar[str] = "replay"
+    needs_transport: ClassVar[bool] = False
+
+    def __init__(self, name: str, url: str, settings: Mapping[str, Any] | None = None, *,
+                 recorded: type[Device], sim: Any = None) -> None:
+        self.recorded = recorded
+        super().__init__(name, url, None, sim=sim)
+        self.settings = recorded.validate_settings(settings or {}, device=name)
+        self._source: ReplaySource | None = None
+
+    def _replay_source(self) -> ReplaySource:
+        if self._source is None:
+            self._source = ReplaySource(self.url, device=self.name)
+        return self._source
+
+    def _describe(self) -> list[StreamSpec]:
+        return list(self._replay_source().specs)
+
+    def _open(self) -> None:
+        self._replay_source().open()
+
+    def _start(self) -> None:
+        self._replay_source().start()
+
+    def _read_internal(self, timeout_s: float) -> Sequence[Sample]:
+        return self._replay_source().read(timeout_s)
+
+    def _close(self) -> None:
+        if self._source is not None:
+            self._source.close()

@@ -1,26 +1,9 @@
 """Transports chosen by URL: a driver is handed a URL, never a hard-coded port.
 
-URL grammar (each scheme refuses options it does not know, listing the ones it accepts):
-
-``serial:///dev/ttyUSB0?baudrate=115200&parity=N&stopbits=1&bytesize=8&rtscts=0&xonxoff=0``
-    A serial port through pyserial. A bare path (``/dev/ttyUSB0``, ``/dev/pts/3``, ``COM3``)
-    means the same with the plugin's defaults.
-``tcp://HOST:PORT?connect_timeout_s=3&nodelay=1``
-    A TCP byte stream (network bridges, serial servers).
-``usb://VID:PID?serial=...&interface=0&configuration=1&ep_out=0x02&ep_in=0x86``
-    Bulk endpoints through pyusb, with the libusb of the ``libusb-package`` wheel.
-``sim://PLUGIN?OPTIONS``
-    Starts the plugin's in-process emulator on a real pseudo-terminal or loopback socket and
-    opens the driver's end of it; the options are the emulator's (``seed=1``...).
-``replay://FILE.mcap?topic=/laser/distance&speed=1&loop=0``
-    Re-publishes recorded messages as the device's samples (handled by :class:`Device`
-    through :mod:`devices.replay`; listed here so that one parser knows every scheme).
-``can://INTERFACE/CHANNEL?bitrate=500000``
-    A python-can bus (socketcan, pcan, kvaser, vector, serial, virtual...), opened by the
-    ``can`` plugin; its options are validated there.
-``udp://BIND_HOST:PORT?rcvbuf_bytes=1048576``
-    A UDP socket listening for datagrams (network bridges that send, such as the
-    ``tactarray`` bridge), opened by the plugin.
+The URL grammar (every scheme with its options) is :mod:`devices.urls`; this module opens
+``serial``, ``tcp``, ``usb`` and ``sim`` URLs. ``replay://`` is a device of its own
+(:mod:`devices.replay`, built by :func:`devices.factory.make_device`); ``can://`` and
+``udp://`` are opened by their plugins.
 """
 
 from __future__ import annotations
@@ -28,7 +11,6 @@ from __future__ import annotations
 import abc
 import contextlib
 import errno
-import importlib
 import logging
 import os
 import re
@@ -36,9 +18,7 @@ import select
 import socket
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
 
 from devices.errors import (
     DeviceDisconnectedError,
@@ -48,91 +28,18 @@ from devices.errors import (
     DeviceNotFoundError,
     TransportURLError,
 )
+from devices.urls import ParsedURL, parse_url
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "SCHEMES",
-    "ParsedURL",
     "SerialTransport",
     "SimTransport",
     "TcpTransport",
     "Transport",
     "UsbTransport",
     "open_transport",
-    "parse_url",
 ]
-
-_SERIAL_OPTIONS = {"baudrate", "bytesize", "parity", "stopbits", "rtscts", "xonxoff", "exclusive"}
-_TCP_OPTIONS = {"connect_timeout_s", "nodelay"}
-_USB_OPTIONS = {"serial", "interface", "configuration", "ep_out", "ep_in", "timeout_ms"}
-_REPLAY_OPTIONS = {"topic", "speed", "loop"}
-
-#: Every scheme with the options it accepts (``sim`` options belong to each emulator).
-SCHEMES: dict[str, set[str] | None] = {
-    "serial": _SERIAL_OPTIONS,
-    "tcp": _TCP_OPTIONS,
-    "usb": _USB_OPTIONS,
-    "sim": None,
-    "replay": _REPLAY_OPTIONS,
-    "can": None,  # can://INTERFACE/CHANNEL?...: opened by the can plugin through python-can
-    "udp": {"rcvbuf_bytes"},  # udp://BIND_HOST:PORT: datagram bridges, opened by the plugin
-}
-
-_BARE_PATH = re.compile(r"^(/|\./|\.\./|COM\d+$|\\\\\.\\)")
-
-
-@dataclass(frozen=True)
-class ParsedURL:
-    """A transport URL split into scheme, target and options."""
-
-    url: str
-    scheme: str
-    target: str
-    options: dict[str, list[str]] = field(default_factory=dict)
-
-    def one(self, key: str, default: str | None = None) -> str | None:
-        """The single value of option ``key`` (the last one if repeated)."""
-        values = self.options.get(key)
-        return values[-1] if values else default
-
-
-def parse_url(url: str) -> ParsedURL:
-    """Split a transport URL and check its scheme and options.
-
-    Raises
-    ------
-    TransportURLError
-        For an unknown scheme or an option the scheme does not accept.
-    """
-    if _BARE_PATH.match(url):
-        return ParsedURL(url, "serial", url, {})
-    parts = urlsplit(url)
-    scheme = parts.scheme.lower()
-    if scheme not in SCHEMES:
-        raise TransportURLError(
-            f"unknown transport scheme in {url!r}; accepted: "
-            + ", ".join(f"{s}://" for s in SCHEMES)
-            + ", or a bare device path such as /dev/ttyUSB0"
-        )
-    if scheme == "serial":
-        target = parts.path or parts.netloc
-    elif scheme in {"replay", "can"}:
-        target = parts.netloc + parts.path
-    else:
-        target = parts.netloc
-    options = parse_qs(parts.query, keep_blank_values=True)
-    accepted = SCHEMES[scheme]
-    if accepted is not None:
-        unknown = sorted(set(options) - accepted)
-        if unknown:
-            raise TransportURLError(
-                f"{scheme}:// does not accept option(s) {', '.join(unknown)} in {url!r}; "
-                f"accepted: {', '.join(sorted(accepted))}"
-            )
-    if not target:
-        raise TransportURLError(f"{url!r} names no {'plugin' if scheme == 'sim' else 'target'}")
-    return ParsedURL(url, scheme, target, options)
 
 
 def _flag(value: str | None, *, url: str, key: str) -> bool:
@@ -479,23 +386,12 @@ def _serial_settings(parsed: ParsedURL, defaults: Mapping[str, Any]) -> dict[str
     return settings
 
 
-def emulator_class(plugin: str) -> Any:
-    """The emulator class of a plugin, for ``sim://`` URLs."""
-    from devices.registry import get_plugin
-
-    cls = get_plugin(plugin)
-    if not cls.emulator:
-        raise TransportURLError(f"plugin '{plugin}' has no emulator; sim://{plugin} is not "
-                                "available")
-    module, _, name = cls.emulator.partition(":")
-    return getattr(importlib.import_module(module), name)
-
-
 def open_transport(
     url: str,
     *,
     device: str,
     plugin: str = "",
+    emulator: type[Any] | None = None,
     sim: Any = None,
     serial_defaults: Mapping[str, Any] | None = None,
     connect_timeout_s: float = 5.0,
@@ -509,7 +405,10 @@ def open_transport(
     device
         The rig's device name, for error messages.
     plugin
-        The plugin asking; ``sim://`` URLs must name it (or another plugin's emulator).
+        The plugin asking; a ``sim://`` URL must name it.
+    emulator
+        The plugin's emulator class (:meth:`devices.base.Device.emulator_class`), started
+        for a ``sim://`` URL.
     sim
         Simulation context handed to an emulator.
     serial_defaults
@@ -541,7 +440,7 @@ def open_transport(
             raise TransportURLError(f"{url!r}: expected usb://VID:PID in hex, e.g. usb://04b4:1005")
         return UsbTransport(url, device, int(m.group(1), 16), int(m.group(2), 16), parsed)
     if parsed.scheme == "sim":
-        cls = emulator_class(parsed.target)
+        cls = _check_emulator(parsed, device=device, plugin=plugin, emulator=emulator)
         options = {k: v[-1] for k, v in parsed.options.items()}
         if options.get("link") == "usb" and hasattr(cls, "usb_stand_in"):
             # the emulator's pyusb look-alike, opened through the real USB transport
@@ -558,6 +457,20 @@ def open_transport(
             raise
         return SimTransport(url, device, emulator, inner)
     raise TransportURLError(f"{url!r}: {parsed.scheme}:// is opened by the device, not here")
+
+
+def _check_emulator(parsed: ParsedURL, *, device: str, plugin: str,
+                    emulator: type[Any] | None) -> type[Any]:
+    """The emulator class a ``sim://`` URL starts, checked against the plugin asking."""
+    if plugin and parsed.target != plugin:
+        raise TransportURLError(
+            f"device '{device}': {parsed.url!r} names the emulator of '{parsed.target}', but "
+            f"the device is plugin '{plugin}'; give sim://{plugin}")
+    if emulator is None:
+        raise TransportURLError(
+            f"device '{device}': plugin '{parsed.target}' has no emulator; "
+            f"sim://{parsed.target} is not available")
+    return emulator
 
 
 def _connect_retry(url: str, device: str, serial_defaults: Mapping[str, Any] | None,

@@ -495,16 +495,16 @@ def test_a_bridge_that_goes_away_is_a_disconnect_and_reconnect_resumes() -> None
 
 def test_a_udp_rig_validates_once_the_transport_table_knows_the_scheme(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    """``touchrig check`` parses every URL: udp:// needs its line in devices.transport."""
+    """``touchrig check`` parses every URL: udp:// needs its line in devices.urls."""
     from acquire.config import RigError, parse_rig
-    from devices import transport
+    from devices import urls
 
     rig = ("name: udp-mat\ndevices:\n  - name: mat\n    plugin: tactarray\n"
            "    url: udp://0.0.0.0:5005?rcvbuf_bytes=262144\n")
-    if "udp" not in transport.SCHEMES:
+    if "udp" not in urls.SCHEMES:
         with pytest.raises(RigError, match="unknown transport scheme"):
             parse_rig(rig)
-        monkeypatch.setitem(transport.SCHEMES, "udp", {"rcvbuf_bytes"})
+        monkeypatch.setitem(urls.SCHEMES, "udp", {"rcvbuf_bytes"})
     assert parse_rig(rig).config.devices[0].url.startswith("udp://")
 
 

@@ -7,7 +7,8 @@ import socket
 import pytest
 
 from devices.errors import DeviceNotFoundError, TransportURLError
-from devices.transport import open_transport, parse_url
+from devices.transport import open_transport
+from devices.urls import parse_url
 
 
 @pytest.mark.parametrize(("url", "scheme", "target", "options"), [
@@ -84,17 +85,24 @@ def test_missing_usb_device_is_a_clear_error() -> None:
         open_transport("usb://04b4:1005", device="em")
 
 
-def test_sim_for_plugin_without_emulator_or_unknown_plugin() -> None:
-    from devices.errors import PluginNotFoundError
+def test_sim_names_the_plugin_asking_and_needs_its_emulator() -> None:
+    from devices.simsignal.emulator import SimSignalEmulator
 
-    with pytest.raises(PluginNotFoundError, match="sim-signal"):
-        open_transport("sim://no-such-instrument", device="d")
+    with pytest.raises(TransportURLError, match="'d'.*emulator of 'no-such-instrument'.*"
+                       "sim://sim-signal"):
+        open_transport("sim://no-such-instrument", device="d", plugin="sim-signal",
+                       emulator=SimSignalEmulator)
+    with pytest.raises(TransportURLError, match="'truth' has no emulator"):
+        open_transport("sim://truth", device="d", plugin="truth")
 
 
 def test_pty_emulator_link_is_a_real_terminal() -> None:
     import os
 
-    t = open_transport("sim://sim-signal?link=pty", device="d")
+    from devices.simsignal.emulator import SimSignalEmulator
+
+    t = open_transport("sim://sim-signal?link=pty", device="d", plugin="sim-signal",
+                       emulator=SimSignalEmulator)
     try:
         path = t.emulator.driver_url
         assert os.path.islink(path)

@@ -85,9 +85,10 @@ from devices.errors import (
     DeviceNotAvailableError,
     DeviceNotFoundError,
     SettingsError,
-    TransportURLError,
 )
 from devices.schemas import json_schema
+from devices.urls import CAN_URL_OPTIONS, CanURL, CanURLError
+from devices.urls import parse_can_url as _parse_can_url
 
 log = logging.getLogger(__name__)
 
@@ -177,115 +178,21 @@ def _interface_info(interface: str) -> InterfaceInfo:
 
 # -- URL -------------------------------------------------------------------------------------
 
-#: URL options the plugin accepts: name -> (type, meaning).
-URL_OPTIONS: dict[str, tuple[str, str]] = {
-    "bitrate": ("int", "nominal bit rate, bit/s"),
-    "data_bitrate": ("int", "CAN FD data-phase bit rate, bit/s"),
-    "fd": ("flag", "1: open the bus in CAN FD mode"),
-    "serial": ("int", "serial number of the adapter to open (kvaser, vector)"),
-    "app_name": ("str", "Vector application name (vector)"),
-    "tty_baudrate": ("int", "serial line speed of an slcan adapter, baud"),
-    "baudrate": ("int", "serial line speed of a `serial` interface adapter, baud"),
-}
-_SERIAL_LIKE = {"serial", "slcan", "robotell", "seeedstudio"}
-
-
-class CanURLError(TransportURLError, SettingsError):
-    """A ``can://`` URL the plugin refuses: a transport URL error that names the device.
-
-    Both a :class:`~devices.errors.TransportURLError` (what every scheme raises for an
-    unknown option) and a :class:`~devices.errors.SettingsError` (so the session reports it
-    as a device that cannot be created, naming the device and ``url``).
-    """
-
-
-@dataclass(frozen=True)
-class CanURL:
-    """A parsed ``can://`` URL.
-
-    Attributes
-    ----------
-    interface
-        python-can interface name.
-    channel
-        The interface's channel.
-    options
-        Typed URL options, as keyword arguments of ``can.Bus``.
-    """
-
-    interface: str
-    channel: str
-    options: dict[str, Any]
-
-
-def _url_error(device: str, url: str, problem: str) -> CanURLError:
-    accepted = ", ".join(sorted(URL_OPTIONS))
-    return CanURLError(
-        device, f"{problem} in {url!r}", setting="url",
-        fix=f"Write can://INTERFACE/CHANNEL?OPTIONS, e.g. can://socketcan/can0?bitrate=500000 "
-        f"or can://pcan/PCAN_USBBUS1; accepted options: {accepted}")
+#: URL options the plugin accepts: name -> (type, meaning); the grammar is in devices.urls.
+URL_OPTIONS = CAN_URL_OPTIONS
 
 
 def parse_can_url(url: str, *, device: str) -> CanURL:
-    """Split and check a ``can://INTERFACE/CHANNEL?OPTIONS`` URL.
-
-    Parameters
-    ----------
-    url
-        The URL.
-    device
-        The rig's device name, for error messages.
+    """Split and check a ``can://INTERFACE/CHANNEL?OPTIONS`` URL against python-can's
+    interfaces (:func:`devices.urls.parse_can_url`).
 
     Raises
     ------
     CanURLError
-        For another scheme, an unknown interface (listing python-can's), a missing channel, an
-        unknown option (listing the accepted ones) or a value of the wrong type.
+        For another scheme, an unknown interface, a missing channel or a bad option.
     """
-    from devices.transport import parse_url
-
-    try:
-        parsed = parse_url(url)
-    except TransportURLError as err:
-        raise _url_error(device, url, str(err)) from err
-    if parsed.scheme != "can":
-        raise _url_error(device, url, f"the can plugin opens can:// URLs, not "
-                         f"{parsed.scheme}://")
-    interface, _, channel = parsed.target.partition("/")
-    interface = interface.lower()
-    valid = sorted(can.VALID_INTERFACES)
-    if interface not in valid:
-        raise CanURLError(
-            device, f"python-can has no interface '{interface}' (in {url!r})",
-            setting="url (interface)",
-            fix=f"Interfaces of python-can {can.__version__}: {', '.join(valid)}")
-    if interface in _SERIAL_LIKE and channel.startswith("dev/"):
-        channel = "/" + channel
-    if not channel:
-        raise _url_error(device, url, f"no channel after can://{interface}/")
-    unknown = sorted(set(parsed.options) - set(URL_OPTIONS))
-    if unknown:
-        raise _url_error(device, url, f"can:// does not accept option(s) {', '.join(unknown)}")
-    options: dict[str, Any] = {}
-    for key, values in parsed.options.items():
-        value = values[-1]
-        kind = URL_OPTIONS[key][0]
-        if kind == "int":
-            try:
-                number = int(value, 0)
-            except ValueError:
-                raise _url_error(device, url, f"option {key}={value!r} must be an integer "
-                                 f"({URL_OPTIONS[key][1]})") from None
-            if number <= 0:
-                raise _url_error(device, url, f"option {key}={value!r} must be positive")
-            options[key] = number
-        elif kind == "flag":
-            if value.lower() not in {"0", "1", "true", "false", "yes", "no", "on", "off"}:
-                raise _url_error(device, url, f"option {key}={value!r} must be 0 or 1")
-            options[key] = value.lower() in {"1", "true", "yes", "on"}
-        else:
-            options[key] = value
-    return CanURL(interface, channel, options)
+    return _parse_can_url(url, device=device, interfaces=can.VALID_INTERFACES,
+                          library=f"python-can {can.__version__}")
 
 
 # -- settings --------------------------------------------------------------------------------
@@ -463,12 +370,8 @@ class CanBus(Device):
             for d in build_decoders(load_dbc(s.dbc), path=s.dbc, messages=s.messages,
                                     signals=s.signals, sequence_signals=s.sequence_signals):
                 self._decoders[(d.frame_id, d.is_extended)] = d
-        if self.url.startswith("replay://"):
-            self.bus_url = CanURL("replay", "", {})
-            self._kwargs: dict[str, Any] = {}
-        else:
-            self.bus_url = parse_can_url(self.url, device=name)
-            self._kwargs = self._bus_kwargs(self.bus_url)
+        self.bus_url = parse_can_url(self.url, device=name)
+        self._kwargs: dict[str, Any] = self._bus_kwargs(self.bus_url)
         info = _interface_info(self.bus_url.interface)
         hardware = info.hardware_time if s.timestamps == "auto" else s.timestamps == "hardware"
         #: ``hardware`` or ``host``: where ``device_time_ns`` comes from.
@@ -656,7 +559,7 @@ class CanBus(Device):
                 log.warning("%s: shutting down %s failed: %s", self.name, self.bus_url.interface,
                             err)
 
-    def reconnect(self) -> None:
+    def _reconnect(self) -> None:
         """Reopen the bus after bus-off or a lost interface and restart acquisition.
 
         Sequence numbers continue from before the gap.
@@ -666,13 +569,9 @@ class CanBus(Device):
         DeviceError
             When the interface still cannot be opened; the session retries with backoff.
         """
-        if not self._ever_opened:
-            raise DeviceInitError(self.name, "cannot reconnect a device that was never opened")
-        self._pending.clear()
         self._close()
         self._open()
         self._start()
-        self._state = "started"
 
     def _require_bus(self) -> can.BusABC:
         if self._bus is None:

@@ -52,7 +52,7 @@ from devices.errors import (
 )
 from devices.ild1402 import protocol as p
 from devices.schemas import json_schema
-from devices.transport import parse_url
+from devices.urls import parse_url
 
 log = logging.getLogger(__name__)
 
@@ -158,8 +158,6 @@ class ILD1402(Device):
         self._banner = s.boot_banner.encode("ascii", "replace")
         self._parser = p.StreamParser("binary", self._banner)
         self._divisor = p.output_divisor(s.rate_hz, s.baudrate, s.output_format)
-        self._backlog: list[p.Event] = []
-        self._backlog_host_ns = 0
         self._seq = 0
         self._first = True
         self._last_data_s = 0.0
@@ -209,7 +207,6 @@ class ILD1402(Device):
     def _open(self) -> None:
         s = self.settings
         self._parser = p.StreamParser("binary", self._banner)
-        self._backlog = []
         self._fixed_line = not self._set_line(s.baudrate)
         self._find_sensor(allow_switch=s.switch_from_1401)
         self._command(p.Command.DAT_OUT_OFF)
@@ -407,8 +404,7 @@ class ILD1402(Device):
             events = self._parser.feed(self.transport.read(65536, min(left, 0.05)))
             for i, ev in enumerate(events):
                 if isinstance(ev, p.Reply) and ev.command == command:
-                    self._backlog = events[i + 1:]
-                    self._backlog_host_ns = time.monotonic_ns()
+                    self._keep_early(events[i + 1:])
                     try:
                         return ev.raise_for_error()
                     except p.SensorError as err:
@@ -441,19 +437,13 @@ class ILD1402(Device):
             self._command(p.Command.DAT_OUT_OFF)
         except (DeviceTimeoutError, DeviceIOError, DeviceProtocolError) as err:
             log.warning("%s: DAT_OUT_OFF on stop: %s", self.name, err)
-        self._backlog = []
 
     def _read_internal(self, timeout_s: float) -> Sequence[Sample]:
-        if self._backlog:
-            events, host_ns = self._backlog, self._backlog_host_ns
-            self._backlog = []
-        else:
-            data = self.transport.read(65536, timeout_s)
-            host_ns = time.monotonic_ns()
-            if not data:
-                self._check_silence()
-                return ()
-            events = self._parser.feed(data)
+        got = self._early_or_read(timeout_s, self._parser.feed, 65536)
+        if got is None:
+            self._check_silence()
+            return ()
+        events, host_ns = got
         out: list[Sample] = []
         s = self.settings
         mr, smr = s.measuring_range_mm, s.smr_mm

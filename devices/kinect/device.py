@@ -107,7 +107,7 @@ from devices.schemas import (
     protobuf_schema,
     raw_image,
 )
-from devices.transport import parse_url
+from devices.urls import parse_url
 
 log = logging.getLogger(__name__)
 
@@ -498,7 +498,7 @@ class AzureKinect(Device):
                 cam.close()
         self._emulator = None
 
-    def reconnect(self) -> None:
+    def _reconnect(self) -> None:
         """Restart a stalled camera and wait for its first capture.
 
         Raises
@@ -509,15 +509,13 @@ class AzureKinect(Device):
         """
         if self._cam is None:
             raise DeviceInitError(self.name, "cannot reconnect a camera that was never opened")
-        self._pending.clear()
         self._stop()
         self._start()
-        self._state = "started"
         deadline = time.monotonic() + self.settings.stall_timeout_s
         while time.monotonic() < deadline:
             got = self._read_capture(min(0.2, max(0.0, deadline - time.monotonic())))
             if got:
-                self._pending.extend(got)
+                self._hold(got)
                 return
         self._stop()
         raise DeviceTimeoutError(

@@ -94,7 +94,7 @@ from devices.schemas import (
     json_schema,
     raw_image,
 )
-from devices.transport import parse_url
+from devices.urls import parse_url
 
 log = logging.getLogger(__name__)
 
@@ -427,7 +427,7 @@ class OakCamera(Device):
             with contextlib.suppress(Exception):
                 device.close()
 
-    def reconnect(self) -> None:
+    def _reconnect(self) -> None:
         """Reopen the OAK and rebuild the pipeline after a stall or an unplug.
 
         Raises
@@ -435,11 +435,9 @@ class OakCamera(Device):
         DeviceError
             While the camera is still gone; the session retries with backoff.
         """
-        self._pending.clear()
         self._close()
         self._open()
         self._start()
-        self._state = "started"
 
     # -- reading ---------------------------------------------------------------------------
 

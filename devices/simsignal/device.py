@@ -53,8 +53,6 @@ class SimSignal(Device):
     def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
         self._parser = p.FrameParser()
-        self._early: list[p.Frame] = []
-        self._early_host_ns = 0
         self._signal_schema = json_schema(
             "touchrig.Signal",
             {"values": {"type": "array", "items": {"type": "number"},
@@ -87,8 +85,7 @@ class SimSignal(Device):
             for i, frame in enumerate(frames):
                 if frame.kind == p.Kind.ACK:
                     # data that came right after the answer (START) belongs to this run
-                    self._early = [f for f in frames[i + 1:] if f.kind == p.Kind.DATA]
-                    self._early_host_ns = time.monotonic_ns()
+                    self._keep_early([f for f in frames[i + 1:] if f.kind == p.Kind.DATA])
                     return frame.payload.decode("ascii", "replace")
                 if frame.kind == p.Kind.ERR:
                     raise DeviceProtocolError(
@@ -120,15 +117,10 @@ class SimSignal(Device):
         self.transport.write(p.encode(p.Kind.COMMAND, b"STOP"))
 
     def _read_internal(self, timeout_s: float) -> Sequence[Sample]:
-        if self._early:
-            frames, host_ns = self._early, self._early_host_ns
-            self._early = []
-        else:
-            data = self.transport.read(1 << 20, timeout_s)
-            host_ns = time.monotonic_ns()
-            if not data:
-                return ()
-            frames = self._parser.feed(data)
+        got = self._early_or_read(timeout_s, self._parser.feed)
+        if got is None:
+            return ()
+        frames, host_ns = got
         out: list[Sample] = []
         s = self.settings
         for f in frames:

@@ -9,7 +9,7 @@ in touchrig's frame format (:mod:`devices.tactarray.protocol`). URLs:
 ``udp://BIND_HOST:PORT?rcvbuf_bytes=1048576``
     touchrig listens on ``BIND_HOST:PORT`` (``0.0.0.0`` for every interface); the bridge
     sends one frame per datagram. This plugin opens the socket itself (:class:`UdpTransport`);
-    a rig file can name ``udp://`` once ``devices.transport.SCHEMES`` lists the scheme.
+    a rig file can name ``udp://`` once ``devices.urls.SCHEMES`` lists the scheme.
 ``sim://tactarray?...``
     The emulator (:mod:`devices.tactarray.emulator`), sampling the virtual scene.
 
@@ -243,8 +243,6 @@ class TactArray(Device):
         self._detail: dict[str, str] = {}
         self._last_report: dict[str, float] = {}
         self._events: list[dict[str, Any]] = []
-        self._early: list[p.Frame] = []
-        self._early_host_ns = 0
         self._reset_sequence()
 
     # -- description ----------------------------------------------------------------------
@@ -276,7 +274,7 @@ class TactArray(Device):
 
     def _open(self) -> None:
         s = self.settings
-        if self._udp and self.transport is None:
+        if self._udp and not self.has_transport:
             self.transport = UdpTransport(self.url, self.name)
         if s.calibration:
             self.calibration = load_calibration(
@@ -303,7 +301,7 @@ class TactArray(Device):
         while time.monotonic() < deadline:
             frames = self._parser.feed(self.transport.read(1 << 20, 0.05))
             if frames:
-                self._early, self._early_host_ns = frames, time.monotonic_ns()
+                self._keep_early(frames)
                 # bytes skipped to find the first whole frame are a resynchronisation
                 self._stats["resync_bytes"] += self._parser.garbage_bytes - garbage0
                 self._parser.garbage_bytes = garbage0
@@ -315,33 +313,34 @@ class TactArray(Device):
             "`python -m devices.tactarray.emulator --port N` and tcp://HOST:N")
 
     def _stop(self) -> None:
-        self._early = []
+        """Nothing to send: the bridge streams regardless (frames kept early are dropped by
+        the base)."""
 
     # -- reading --------------------------------------------------------------------------
 
     def _read_internal(self, timeout_s: float) -> Sequence[Sample]:
-        if self._early:
-            frames, host_ns = self._early, self._early_host_ns
-            self._early = []
-        else:
-            data = self.transport.read(1 << 20, timeout_s)
-            host_ns = time.monotonic_ns()
-            if not data:
-                return ()
-            g0, c0 = self._parser.garbage_bytes, self._parser.crc_errors
-            frames = self._parser.feed(data)
-            if self._parser.garbage_bytes > g0:
-                self._defect("garbage_bytes", self._parser.garbage_bytes - g0,
-                             "bytes that are not part of a valid frame were skipped")
-            if self._parser.crc_errors > c0:
-                self._defect("crc_errors", self._parser.crc_errors - c0,
-                             "a frame failed its CRC check (corrupted on the link)")
+        got = self._early_or_read(timeout_s, self._feed)
+        if got is None:
+            return ()
+        frames, host_ns = got
         for d in self._parser.pop_defects():
             self._defect(f"{d.kind}_errors", 1, d.detail)
         out: list[Sample] = []
         for f in frames:
             out += self._accept(f, host_ns)
         return out
+
+    def _feed(self, data: bytes) -> list[p.Frame]:
+        """Parse ``data``, counting skipped bytes and CRC failures as link defects."""
+        g0, c0 = self._parser.garbage_bytes, self._parser.crc_errors
+        frames = self._parser.feed(data)
+        if self._parser.garbage_bytes > g0:
+            self._defect("garbage_bytes", self._parser.garbage_bytes - g0,
+                         "bytes that are not part of a valid frame were skipped")
+        if self._parser.crc_errors > c0:
+            self._defect("crc_errors", self._parser.crc_errors - c0,
+                         "a frame failed its CRC check (corrupted on the link)")
+        return frames
 
     def _accept(self, f: p.Frame, host_ns: int) -> list[Sample]:
         s = self.settings
@@ -461,4 +460,4 @@ class TactArray(Device):
         return {k: int(self._stats[k]) for k in keys}
 
     def _close(self) -> None:
-        self._early = []
+        """Nothing to release: the base closes the transport and drops kept frames."""

@@ -42,12 +42,13 @@ import logging
 import math
 import time
 from collections.abc import Sequence
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
 from devices.errors import (
+    DeviceDisconnectedError,
     DeviceError,
     DeviceInitError,
     DeviceIOError,
@@ -57,6 +58,10 @@ from devices.errors import (
 )
 from devices.schemas import frame_transform, json_schema, pose_in_frame
 from devices.trakstar import protocol as p
+from devices.transport import SerialTransport, Transport
+
+if TYPE_CHECKING:
+    from devices.trakstar.atc3dg import Atc3dgTracker
 
 log = logging.getLogger(__name__)
 
@@ -202,7 +207,7 @@ class TrakStar(Device):
         self._transform_schema = frame_transform()
         self._rate_hz = float(s.rate_hz)
         self._parser: p.RecordParser | None = None
-        self._queued: list[Sample] = []
+        self._tracker: Atc3dgTracker | None = None  # the atc3dg backend's transport
         self._attached: tuple[int, ...] = ()
         self._transforms = 0
         self._open_cycle: int | None = None
@@ -219,8 +224,7 @@ class TrakStar(Device):
         if s.backend == "atc3dg":
             # the vendor library finds the tracker; no transport is opened for it
             self.needs_transport = False  # type: ignore[misc]
-            if not self.url.startswith("replay://"):
-                self.url = f"atc3dg:{s.library or '(library searched)'}"
+            self.url = f"atc3dg:{s.library or '(library searched)'}"
 
     @classmethod
     def available(cls) -> tuple[bool, str]:
@@ -252,12 +256,12 @@ class TrakStar(Device):
     # -- the Bird protocol: exchanges ----------------------------------------------------
 
     def _line_speed(self) -> str:
-        inner = getattr(self.transport, "inner", self.transport)
+        inner = self._inner_transport()
         baud = getattr(inner, "settings", {}).get("baudrate") if inner is not None else None
         return f" at {baud} baud" if baud else ""
 
     def _no_answer(self, what: str) -> DeviceTimeoutError:
-        inner = getattr(self.transport, "inner", self.transport)
+        inner = self._inner_transport()
         problem = (f"no answer to {what} from {self.url}{self._line_speed()} within "
                    f"{self.settings.reply_timeout_s:g} s")
         if hasattr(inner, "ep_in"):  # USB bulk endpoints
@@ -299,11 +303,15 @@ class TrakStar(Device):
             n += len(data)
         return n
 
+    def _inner_transport(self) -> Transport | None:
+        """The link under a ``sim://`` transport (the transport itself otherwise)."""
+        if not self.has_transport:
+            return None
+        return getattr(self.transport, "inner", self.transport)
+
     def _line_settings(self) -> None:
         """115200 baud unless the URL says otherwise; RTS low on real serial ports."""
-        from devices.transport import SerialTransport
-
-        inner = getattr(self.transport, "inner", self.transport)
+        inner = self._inner_transport()
         if not isinstance(inner, SerialTransport):
             return
         if "baudrate" not in inner.settings:
@@ -423,27 +431,25 @@ class TrakStar(Device):
         if self.settings.backend == "bird" and self.settings.mode == "stream":
             self.transport.write(p.stream_stop())
             self._drain()
-        self._queued.clear()
 
     def _close(self) -> None:
-        if self.settings.backend == "bird" and self.transport is not None:
+        if self.settings.backend == "atc3dg":
+            self._close_tracker()
+        elif self.has_transport:
             with contextlib.suppress(DeviceError, OSError):
                 self.transport.write(bytes([p.SLEEP]))  # transmitter off, as [ATC-USB] does
 
     def _queue_transform(self) -> None:
         t = self.settings.transmitter_to_arm
-        self._queued.append(Sample(
+        self._hold([Sample(
             "transform", self._transforms, 0, time.monotonic_ns(),
             {"parent": "arm", "child": "transmitter", "translation_mm": t.translation_mm,
-             "rotation_xyzw": t.quaternion_xyzw()}, device_time_derived=True))
+             "rotation_xyzw": t.quaternion_xyzw()}, device_time_derived=True)])
         self._transforms += 1
 
     # -- reading -------------------------------------------------------------------------
 
     def _read_internal(self, timeout_s: float) -> Sequence[Sample]:
-        if self._queued:
-            out, self._queued = self._queued, []
-            return out
         if self.settings.backend == "atc3dg":
             return self._read_atc3dg(timeout_s)
         if self.settings.mode == "stream":
@@ -579,16 +585,42 @@ class TrakStar(Device):
 
     # -- the ATC3DG backend --------------------------------------------------------------
 
+    def _require_tracker(self) -> Atc3dgTracker:
+        if self._tracker is None:
+            raise DeviceDisconnectedError(self.name, "the ATC3DG system is closed",
+                                          fix="touchrig reconnects when it comes back")
+        return self._tracker
+
+    def _close_tracker(self) -> None:
+        tracker, self._tracker = self._tracker, None
+        if tracker is not None:
+            try:
+                tracker.close()
+            except Exception as err:
+                log.warning("%s: closing the ATC3DG system failed: %s", self.name, err)
+
+    def _reconnect(self) -> None:
+        if self.settings.backend != "atc3dg":
+            super()._reconnect()
+            return
+        self._require_tracker().reopen()
+        self._open()
+        self._start()
+
     def _open_atc3dg(self) -> None:
         from devices.trakstar.atc3dg import Atc3dgTracker
 
         s = self.settings
-        if self.transport is None:
-            self.transport = Atc3dgTracker(self.name, s.library)
-            self.url = self.transport.url
-        tracker = self.transport
-        tracker.initialize()
-        tracker.configure(rate_hz=s.rate_hz, scale_in=s.scale_in, sensors=s.sensors)
+        if self._tracker is None:
+            self._tracker = Atc3dgTracker(self.name, s.library)
+            self.url = self._tracker.url
+        tracker = self._tracker
+        try:
+            tracker.initialize()
+            tracker.configure(rate_hz=s.rate_hz, scale_in=s.scale_in, sensors=s.sensors)
+        except BaseException:
+            self._close_tracker()
+            raise
         self._rate_hz = float(tracker.config.measurementRate) or float(s.rate_hz)
         self.instrument = {"library": tracker.api.path, "rate_hz": self._rate_hz,
                            "maximum_range_in": float(tracker.config.maximumRange),
@@ -601,9 +633,9 @@ class TrakStar(Device):
         if s.mode == "point":
             if self._next_cycle(timeout_s) is None:
                 return []
-            records, warn = self.transport.read(synchronous=False)
+            records, warn = self._require_tracker().read(synchronous=False)
         else:
-            records, warn = self.transport.read(synchronous=True)
+            records, warn = self._require_tracker().read(synchronous=True)
         host_ns = time.monotonic_ns()
         if not records:
             return []
