@@ -288,9 +288,7 @@ class KinectRecordingDevice(Device):
                                   fix="Give url: /path/to/recording.mkv or file:///path/to/"
                                       "recording.mkv")
         super().__init__(name, url, settings, sim=sim)
-        # replay:// (a session file) is served by the base class, like every plugin's
-        self.path = (Path() if self.url.startswith("replay://")
-                     else recording_path(self.url, device=name))
+        self.path = recording_path(self.url, device=name)
         self._rec: mkv.KinectRecording | None = None
         self._iter: Iterator[Item] | None = None
         self._next: Item | None = None
