@@ -1,6 +1,6 @@
 """The session store: one MCAP file per session, written through ``mcap.writer.Writer``.
 
-Conventions (see the README's MCAP layout):
+Conventions (the names are :mod:`devices.sessionfile`'s; see the README's MCAP layout):
 
 - topics ``/<device>/<stream>``, plus ``/session/events``, ``/session/log`` and
   ``/clock/<device>``;
@@ -28,7 +28,22 @@ from typing import IO, Any, NoReturn, Self
 from mcap.writer import CompressionType, Writer
 
 from devices.base import StreamSpec
+from devices.errors import TouchrigError
 from devices.schemas import Schema
+from devices.sessionfile import (
+    CH_DESCRIPTION,
+    CH_DEVICE,
+    CH_DEVICE_TIME,
+    CH_FRAME_ID,
+    CH_NOMINAL_RATE_HZ,
+    CH_PLUGIN,
+    CH_STREAM,
+    CH_UNITS,
+    DEVICE_TIME_DERIVED,
+    DEVICE_TIME_INSTRUMENT,
+    LIBRARY,
+    device_topic,
+)
 
 log = logging.getLogger(__name__)
 _monotonic_ns = time.monotonic_ns
@@ -37,13 +52,12 @@ __all__ = ["PROFILE", "SessionWriter", "StoreError"]
 
 #: MCAP profile written in the header.
 PROFILE = ""  # Foxglove's readers expect the empty profile for protobuf/json channels
-LIBRARY = "touchrig"
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
 
 
-class StoreError(OSError):
+class StoreError(TouchrigError, OSError):
     """Writing the session file failed (a full disk, a removed folder)."""
 
 
@@ -127,25 +141,28 @@ class SessionWriter:
         return channel_id
 
     def add_stream(self, device: str, plugin: str, spec: StreamSpec) -> int:
-        """Register a device stream as ``/<device>/<stream>`` with its description."""
+        """Register a device stream as ``/<device>/<stream>`` with its description.
+
+        The channel metadata (keys of :mod:`devices.sessionfile`) carry the device, plugin,
+        stream, nominal rate, units, frame, description and whether ``publish_time`` is the
+        instrument's clock (``device_time: instrument``) or derived (``derived``).
+        """
         meta = {
-            "device": device,
-            "plugin": plugin,
-            "stream": spec.name,
-            "nominal_rate_hz": "" if spec.rate_hz is None else repr(float(spec.rate_hz)),
-            "units": json.dumps(dict(spec.units), sort_keys=True),
-            "frame_id": spec.frame_id,
-            "description": spec.description,
+            CH_DEVICE: device,
+            CH_PLUGIN: plugin,
+            CH_STREAM: spec.name,
+            CH_NOMINAL_RATE_HZ: "" if spec.rate_hz is None else repr(float(spec.rate_hz)),
+            CH_UNITS: json.dumps(dict(spec.units), sort_keys=True),
+            CH_FRAME_ID: spec.frame_id,
+            CH_DESCRIPTION: spec.description,
+            CH_DEVICE_TIME: (DEVICE_TIME_DERIVED if spec.device_time_derived
+                             else DEVICE_TIME_INSTRUMENT),
         }
-        return self.add_channel(f"/{device}/{spec.name}", spec.schema, meta)
+        return self.add_channel(device_topic(device, spec.name), spec.schema, meta)
 
     def channel_id(self, topic: str) -> int:
         """The id of a registered topic."""
         return self._channels[topic]
-
-    def schema_of(self, topic: str) -> Schema:
-        """The schema registered for a topic."""
-        return self._channel_schema[topic]
 
     # -- writing -----------------------------------------------------------------------
 

@@ -36,7 +36,6 @@ __all__ = [
     "pose_in_frame",
     "protobuf_schema",
     "raw_image",
-    "time_json",
 ]
 
 
@@ -122,12 +121,6 @@ def _json_default(obj: Any) -> Any:
 
 #: One encoder for every JSON message (json.dumps with options builds a new one per call).
 _ENCODER = json.JSONEncoder(separators=(",", ":"), default=_json_default, check_circular=False)
-
-
-def time_json(time_ns: int) -> dict[str, int]:
-    """Foxglove's JSON time convention: ``{"sec": s, "nsec": ns}``."""
-    sec, nsec = divmod(int(time_ns), 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
 
 
 _PROTO_CACHE: dict[str, bytes] = {}

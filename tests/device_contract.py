@@ -92,6 +92,10 @@ class DeviceContract:
         by_stream: dict[str, list[Sample]] = defaultdict(list)
         for s in samples:
             assert s.stream in declared, f"undeclared stream {s.stream}"
+            # the session file records per stream whether device time is derived
+            assert s.device_time_derived == declared[s.stream].device_time_derived, (
+                f"{s.stream}: a sample with device_time_derived={s.device_time_derived} on a "
+                f"stream declared device_time_derived={declared[s.stream].device_time_derived}")
             by_stream[s.stream].append(s)
         for name, spec in declared.items():
             got = by_stream[name]

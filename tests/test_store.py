@@ -27,7 +27,8 @@ def test_round_trip_through_the_plain_mcap_reader(tmp_path: Path) -> None:
     with SessionWriter(path) as w:
         w.add_stream("cam", "x", StreamSpec("depth", raw_image(), 30.0, {"data": "mm"},
                                             frame_id="cam"))
-        w.add_stream("laser", "x", StreamSpec("distance", SIG, 1500.0))
+        w.add_stream("laser", "x", StreamSpec("distance", SIG, 1500.0,
+                                              device_time_derived=True))
         w.add_channel("/session/events", event())
         w.write_topic("/cam/depth", img, log_time_ns=2_000, publish_time_ns=7, sequence=1,
                       timestamp_ns=1_500, frame_id="cam")
@@ -58,6 +59,9 @@ def test_round_trip_through_the_plain_mcap_reader(tmp_path: Path) -> None:
     assert depth.timestamp.ToNanoseconds() == 1_500
     assert meta["/cam/depth"]["nominal_rate_hz"] == "30.0"
     assert json.loads(meta["/cam/depth"]["units"]) == {"data": "mm"}
+    # whether publish_time is the instrument's clock or computed (index over rate)
+    assert meta["/cam/depth"]["device_time"] == "instrument"
+    assert meta["/laser/distance"]["device_time"] == "derived"
     _, laser = got["/laser/distance"]
     assert json.loads(laser) == {"timestamp": {"sec": 0, "nsec": 2_050}, "v": 1.25}
     _, ev = got["/session/events"]

@@ -443,18 +443,21 @@ class CanBus(Device):
         s = self.settings
         info = _interface_info(self.bus_url.interface)
         where = f"{self.bus_url.interface} {self.bus_url.channel}"
+        host = self.timestamp_source == "host"  # frames stamped by the host, not the adapter
         specs = [StreamSpec(
             "frames", _FRAME_SCHEMA, None,
             {"arbitration_id": "", "dlc": "bytes", "data_hex": "hex"},
-            description=f"every frame on {where}; device time: {info.clock}")]
+            description=f"every frame on {where}; device time: {info.clock}",
+            device_time_derived=host)]
         for d in self._decoders.values():
             specs.append(StreamSpec(
                 d.stream, d.schema, d.rate_hz, d.units,
-                description=f"{d.message.name} decoded with {Path(s.dbc or '').name}"))
+                description=f"{d.message.name} decoded with {Path(s.dbc or '').name}",
+                device_time_derived=host))
         specs.append(StreamSpec(
             "status", _STATUS_SCHEMA, 1.0 / s.status_interval_s,
             {"frames_per_s": "1/s", **dict.fromkeys(_STATUS_COUNTS, "count")},
-            description=f"bus state and error counts of {where}"))
+            description=f"bus state and error counts of {where}", device_time_derived=True))
         return specs
 
     def resolved_settings(self) -> dict[str, Any]:

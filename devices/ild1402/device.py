@@ -72,7 +72,6 @@ DISTANCE_SCHEMA = json_schema(
     title="Micro-Epsilon optoNCDT ILD1402 distance",
 )
 
-_STATUS_NAME: dict[int, str] = {v: s.value for v, s in p.ERROR_VALUES.items()}
 #: Time to wait for the first answer of a sensor that just reset, s.
 _FIRST_QUERY_DELAY_S = 0.1
 _QUERY_REPEAT_S = 0.2
@@ -177,7 +176,8 @@ class ILD1402(Device):
         return [StreamSpec(
             "distance", DISTANCE_SCHEMA, rate,
             {"distance_mm": "mm", "raw": "counts", "status": ""}, frame_id=self.name,
-            description=f"laser distance at {s.rate_hz} Hz, {sent} over {s.baudrate} Bd")]
+            description=f"laser distance at {s.rate_hz} Hz, {sent} over {s.baudrate} Bd",
+            device_time_derived=True)]  # the sample index over the rate: no clock on the line
 
     def resolved_settings(self) -> dict[str, Any]:
         """Settings as applied, with the sensor's GET_INFO and the serial output rate."""
@@ -460,7 +460,7 @@ class ILD1402(Device):
                 out.append(Sample(
                     "distance", seq, seq * step_ns // rate, host_ns,
                     {"distance_mm": p.distance_mm(raw, mr, smr),
-                     "status": _STATUS_NAME.get(raw, "ok"), "raw": raw},
+                     "status": p.ERROR_VALUES.get(raw, p.Status.OK).value, "raw": raw},
                     device_time_derived=True))
             elif isinstance(ev, p.Banner):
                 raise DeviceDisconnectedError(

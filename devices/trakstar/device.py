@@ -236,14 +236,19 @@ class TrakStar(Device):
 
     def _describe(self) -> list[StreamSpec]:
         s = self.settings
+        # Bird records carry no time (the cycle index over the rate); ATC3DG records may
+        derived = not (s.backend == "atc3dg" and s.atc3dg_time == "record")
         specs = [StreamSpec(name, self._pose_schema, s.rate_hz, _UNITS_POSE, "transmitter",
-                            f"sensor {sensor} (port {sensor + 1}) in the transmitter frame")
+                            f"sensor {sensor} (port {sensor + 1}) in the transmitter frame",
+                            device_time_derived=derived)
                  for sensor, name in self._streams.items()]
         specs.append(StreamSpec("status", STATUS, s.rate_hz, {"cycle": "measurement cycles"},
-                                description="per-cycle sensor status and link counters"))
+                                description="per-cycle sensor status and link counters",
+                                device_time_derived=derived))
         specs.append(StreamSpec("transform", self._transform_schema, None,
                                 {"translation_mm": "mm (written in m)"}, "arm",
-                                "transmitter to arm, published at start"))
+                                "transmitter to arm, published at start",
+                                device_time_derived=True))
         return specs
 
     def resolved_settings(self) -> dict[str, Any]:
