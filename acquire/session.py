@@ -42,19 +42,31 @@ from acquire.config import LoadedRig
 from acquire.store import SessionWriter, StoreError
 from acquire.trials import Trial, cue_text, plan_trials
 from devices.base import Calibrated, Device, HasEvents, Sample, StreamSpec
-from devices.errors import DeviceDisconnectedError, DeviceError
+from devices.errors import DeviceDisconnectedError, DeviceError, TouchrigError
 from devices.factory import make_device
 from devices.schemas import Schema, event, json_schema
+from devices.sessionfile import (
+    CH_DEVICE,
+    EV_SESSION_START,
+    EV_SESSION_STOP,
+    EV_TRIAL_START,
+    EV_TRIAL_STOP,
+    EVENTS_TOPIC,
+    MD_DEVICE_PREFIX,
+    MD_RIG,
+    MD_SUMMARY,
+    MD_TOUCHRIG,
+    clock_topic,
+    device_topic,
+)
 
 log = logging.getLogger(__name__)
 
 __all__ = ["DeviceStatus", "Operator", "Session", "SessionError", "SessionResult",
            "StreamStatus", "resolve_output"]
 
-EVENTS_TOPIC = "/session/events"
 
-
-class SessionError(RuntimeError):
+class SessionError(TouchrigError, RuntimeError):
     """The session could not start or could not write its file.
 
     Attributes
@@ -319,7 +331,7 @@ class Session:
             self._finish()
             raise
         self.started_ns = time.monotonic_ns()
-        self.event("session_start", rig=self.cfg.name, path=self.path.name)
+        self.event(EV_SESSION_START, rig=self.cfg.name, path=self.path.name)
         self._writer_thread = threading.Thread(target=self._writer_loop, name="writer",
                                                daemon=True)
         self._writer_thread.start()
@@ -365,7 +377,7 @@ class Session:
             ) from err
         w = self.writer
         now = self.clock.now()
-        w.add_metadata("touchrig", {
+        w.add_metadata(MD_TOUCHRIG, {
             "version": __version__,
             "host": socket.gethostname(),
             "platform": platform.platform(),
@@ -377,7 +389,7 @@ class Session:
             "time_base": "log_time: host arrival, UTC-anchored monotonic ns; publish_time: "
                          "device clock ns; payload timestamp: estimated acquisition time",
         })
-        w.add_metadata("rig", {
+        w.add_metadata(MD_RIG, {
             "name": self.cfg.name,
             "file": str(self.rig.path or ""),
             "resolved": self.cfg.model_dump_json(),
@@ -405,13 +417,13 @@ class Session:
                 raise SessionError(str(err), path=self.path) from err
             for spec in specs:
                 cid = self.writer.add_stream(dev.name, dev.plugin, spec)
-                sst = StreamStatus(f"/{dev.name}/{spec.name}", spec.rate_hz)
+                sst = StreamStatus(device_topic(dev.name, spec.name), spec.rate_hz)
                 streams[spec.name] = _Stream(spec, sst.topic, cid, spec.schema, ClockModel(),
                                              sst)
                 status.streams[spec.name] = sst
             reader = _Reader(dev, status, queue.Queue(self.cfg.session.queue_size), streams)
             reader.clock_channel = self.writer.add_channel(
-                f"/clock/{dev.name}", _CLOCK_SCHEMA, {"device": dev.name})
+                clock_topic(dev.name), _CLOCK_SCHEMA, {CH_DEVICE: dev.name})
             self.readers.append(reader)
         started: list[Device] = []
         for r in self.readers:
@@ -438,7 +450,7 @@ class Session:
                                    path=self.path) from err
             started.append(dev)
             r.status.state = "recording"
-            self.writer.add_metadata(f"device/{dev.name}", {
+            self.writer.add_metadata(f"{MD_DEVICE_PREFIX}{dev.name}", {
                 "plugin": dev.plugin, "url": dev.url,
                 "settings": json.dumps(dev.resolved_settings(), sort_keys=True),
                 "streams": json.dumps([s.name for s in dev.describe()]),
@@ -611,7 +623,7 @@ class Session:
                 if not st.status.count:
                     continue
                 e = st.clock.estimate()
-                w.write_topic(f"/clock/{r.device.name}", {
+                w.write_topic(clock_topic(r.device.name), {
                     "stream": st.spec.name, "offset_ns": e.offset_ns, "skew_ppm": e.skew_ppm,
                     "device_ref_ns": e.device_ref_ns, "points": e.points,
                     "hull_points": e.hull_points, "segment": e.segment,
@@ -708,7 +720,7 @@ class Session:
             self.sim.begin_trial(_trial_spec(trial, duration or 30.0))
         start = self.clock.now()
         meta = trial.as_metadata()
-        self.event("trial_start", start_ns=start, end_ns=start, **meta)
+        self.event(EV_TRIAL_START, start_ns=start, end_ns=start, **meta)
         completed = True
         if duration is not None:
             completed = self._wait(duration * self._time_scale, on_tick)
@@ -718,7 +730,7 @@ class Session:
         if hasattr(self.sim, "end_trial"):
             self.sim.end_trial()
         stop = self.clock.now()
-        self.event("trial_stop", start_ns=start, end_ns=stop,
+        self.event(EV_TRIAL_STOP, start_ns=start, end_ns=stop,
                    completed="yes" if completed else "no", **meta)
         if not completed:
             return False
@@ -740,7 +752,7 @@ class Session:
                 log.warning("%s: close failed: %s", r.device.name, err)
             if r.status.state not in {"failed"}:
                 r.status.state = "stopped"
-        self.event("session_stop", reason=self.stopped_by or "end",
+        self.event(EV_SESSION_STOP, reason=self.stopped_by or "end",
                    elapsed_s=f"{self.elapsed_s():.3f}")
         self._writer_may_end.set()
         self._wake.set()
@@ -757,7 +769,7 @@ class Session:
                 while self._events:
                     ev = self._events.popleft()
                     w.write_topic(EVENTS_TOPIC, ev, log_time_ns=ev["end_ns"])
-                w.add_metadata("session_summary", {
+                w.add_metadata(MD_SUMMARY, {
                     "stopped_by": self.stopped_by or "start failed",
                     "elapsed_s": f"{self.elapsed_s():.3f}",
                     "failures": json.dumps(self._failures),

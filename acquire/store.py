@@ -20,16 +20,19 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, NoReturn, Self
 
+from mcap.records import Attachment, Channel, Message, Metadata
+from mcap.records import Schema as McapSchema
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from devices.base import StreamSpec
 from devices.errors import TouchrigError
-from devices.schemas import Schema
+from devices.schemas import RecordedSchema, Schema
 from devices.sessionfile import (
     CH_DESCRIPTION,
     CH_DEVICE,
@@ -55,6 +58,15 @@ PROFILE = ""  # Foxglove's readers expect the empty profile for protobuf/json ch
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
+
+
+def _records(path: Path) -> Iterator[Any]:
+    """Every whole record of an MCAP file, stopping quietly at a broken tail."""
+    with open(path, "rb") as f:
+        try:
+            yield from StreamReader(f).records
+        except Exception as err:  # an unfinalized file ends in a broken record
+            log.info("%s: copy stops at a broken record (%s)", path, err)
 
 
 class StoreError(TouchrigError, OSError):
@@ -140,12 +152,14 @@ class SessionWriter:
         self._channel_schema[topic] = schema
         return channel_id
 
-    def add_stream(self, device: str, plugin: str, spec: StreamSpec) -> int:
+    def add_stream(self, device: str, plugin: str, spec: StreamSpec,
+                   extra: Mapping[str, str] | None = None) -> int:
         """Register a device stream as ``/<device>/<stream>`` with its description.
 
         The channel metadata (keys of :mod:`devices.sessionfile`) carry the device, plugin,
         stream, nominal rate, units, frame, description and whether ``publish_time`` is the
-        instrument's clock (``device_time: instrument``) or derived (``derived``).
+        instrument's clock (``device_time: instrument``) or derived (``derived``); ``extra``
+        adds keys (an importer's ``imported_from``).
         """
         meta = {
             CH_DEVICE: device,
@@ -157,8 +171,49 @@ class SessionWriter:
             CH_DESCRIPTION: spec.description,
             CH_DEVICE_TIME: (DEVICE_TIME_DERIVED if spec.device_time_derived
                              else DEVICE_TIME_INSTRUMENT),
+            **dict(extra or {}),
         }
         return self.add_channel(device_topic(device, spec.name), spec.schema, meta)
+
+    def copy_session(self, src: str | Path) -> int:
+        """Copy every whole record of the session file ``src`` into this one.
+
+        Schemas, channels (with their metadata), messages, metadata records and attachments
+        are written as they are, so that an importer adds its streams to a copy of a session
+        and the original is only read. A broken tail (an unfinalized file) ends the copy
+        quietly.
+
+        Returns
+        -------
+        int
+            Messages copied.
+
+        Raises
+        ------
+        StoreError
+            When writing fails.
+        """
+        channels: dict[int, int] = {}
+        schemas: dict[int, McapSchema] = {}
+        n = 0
+        for r in _records(Path(src)):
+            if isinstance(r, McapSchema):
+                schemas.setdefault(r.id, r)
+            elif isinstance(r, Channel) and r.id not in channels:
+                sch = schemas.get(r.schema_id)
+                recorded = RecordedSchema(sch.name if sch else "", sch.encoding if sch else "",
+                                          r.message_encoding, sch.data if sch else b"")
+                channels[r.id] = self.add_channel(r.topic, recorded, r.metadata)
+            elif isinstance(r, Message) and r.channel_id in channels:
+                self.write(channels[r.channel_id], r.data, log_time_ns=r.log_time,
+                           publish_time_ns=r.publish_time, sequence=r.sequence)
+                n += 1
+            elif isinstance(r, Metadata):
+                self.add_metadata(r.name, r.metadata)
+            elif isinstance(r, Attachment):
+                self._guard(self._writer.add_attachment, r.log_time, r.create_time, r.name,
+                            r.media_type, r.data)
+        return n
 
     def channel_id(self, topic: str) -> int:
         """The id of a registered topic."""

@@ -150,6 +150,37 @@ def test_a_given_offset_is_applied_as_said(recorded: Recorded, tmp_path: Path) -
     assert [m.sequence for m in msgs] == frames.index.tolist()
 
 
+def test_the_session_start_is_the_decoded_event_not_a_byte_match(recorded: Recorded,
+                                                                  tmp_path: Path) -> None:
+    """A note that merely mentions session_start, 5 s before the real event, is not the
+    start; the imported streams carry the session's channel metadata."""
+    from mcap.reader import make_reader
+
+    _export(recorded, tmp_path / "mat.csv")
+    session = tmp_path / "noted.mcap"
+    with SessionWriter(session) as w:
+        w.add_channel("/session/events", event())
+        w.write_topic("/session/events", {"metadata": {"kind": "note",
+                                                       "text": "before session_start"}},
+                      log_time_ns=START_NS - 5_000_000_000)
+        w.write_topic("/session/events", {"metadata": {"kind": "session_start"}},
+                      log_time_ns=START_NS)
+    out = tmp_path / "o.mcap"
+    import_csv(tmp_path / "mat.csv", session, out, align=2.0)
+    frames = read_csv(tmp_path / "mat.csv")
+    first = next(iter(read_messages(out, ["/mat/summary"])))
+    assert first.log_time_ns == START_NS + round((frames.time_s[0] + 2.0) * 1e9)
+    with open(out, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    meta = {c.topic: c.metadata for c in summary.channels.values()}
+    assert meta["/mat/pressure"]["device"] == "mat"
+    assert meta["/mat/pressure"]["plugin"] == "tactarray"
+    assert meta["/mat/pressure"]["imported_from"] == "mat.csv"
+    assert meta["/mat/pressure"]["device_time"] == "instrument"
+    assert "/session/events" in meta  # the session's own channels are copied
+
+
 def test_missing_cells_are_counted_and_the_import_still_aligns(recorded: Recorded,
                                                                tmp_path: Path) -> None:
     truth = _export(recorded, tmp_path / "mat.csv", p_missing_cell=0.002)

@@ -43,8 +43,11 @@ from typing import Any, Literal
 
 import numpy as np
 
+from acquire.store import SessionWriter
+from devices.base import StreamSpec
 from devices.errors import TouchrigError
 from devices.schemas import grid
+from devices.sessionfile import EV_SESSION_START, EVENTS_TOPIC, LIBRARY, device_topic
 from devices.tactarray.calibration import KPA_PER_UNIT, PSI_KPA, Calibration, load_calibration
 from devices.tactarray.device import GRID_FIELDS, SUMMARY_SCHEMA, SUMMARY_UNITS, TactArraySettings
 from devices.tactarray.geometry import mat_geometry, summarise_many, summary_row
@@ -510,7 +513,7 @@ def _session_index(path: Path) -> tuple[int, dict[str, list[str]], set[str]]:
             first_log = r.log_time if first_log is None else min(first_log, r.log_time)
             if ch is None:
                 continue
-            if ch.topic == "/session/events" and start is None and b"session_start" in r.data:
+            if start is None and _is_session_start(ch, r.data):
                 start = r.log_time
             if ch.message_encoding == "json" and ch.topic not in fields:
                 try:
@@ -567,6 +570,26 @@ def _choose_reference(path: Path, reference: str | None, quantity: str,
             setting="reference", fix="Give reference=TOPIC:FIELD (e.g. /truth/contact:area_mm2) "
             "or a known offset with align=SECONDS")
     return found[0]
+
+
+def _is_session_start(channel: Any, data: bytes) -> bool:
+    """Whether a message is the ``session_start`` event (decoded, as every reader does)."""
+    if channel.topic != EVENTS_TOPIC:
+        return False
+    kind: str | None = None
+    if channel.message_encoding == "protobuf":
+        from foxglove_schemas_protobuf.Event_pb2 import Event
+        from google.protobuf.message import DecodeError
+
+        try:
+            ev = Event.FromString(data)
+        except DecodeError:
+            return False
+        kind = next((kv.value for kv in ev.metadata if kv.key == "kind"), None)
+    elif channel.message_encoding == "json":
+        with contextlib.suppress(ValueError, AttributeError):
+            kind = json.loads(data).get("metadata", {}).get("kind")
+    return kind == EV_SESSION_START
 
 
 # -- the import ---------------------------------------------------------------------------------
@@ -654,10 +677,6 @@ def import_csv(
     SettingsError
         Bad settings or calibration file (naming the setting).
     """
-    from mcap.writer import CompressionType, Writer
-
-    from processing.load import copy_records
-
     csv_path, session_path, out_path = Path(csv_path), Path(session_path), Path(out_path)
     lay = layout if isinstance(layout, CsvLayout) else CsvLayout.model_validate(
         dict(layout or {}))
@@ -676,7 +695,7 @@ def import_csv(
                            "nothing", setting="out_path", fix="Choose another output path")
     start_ns, fields, topics = _session_index(session_path)
     for stream in ("pressure", "summary"):
-        if f"/{device}/{stream}" in topics:
+        if device_topic(device, stream) in topics:
             raise CsvImportError(session_path, f"already has /{device}/{stream}",
                                setting="device", fix="Import under another device name")
 
@@ -752,43 +771,53 @@ def import_csv(
         len(frames.time_s), hashlib.sha256(csv_path.read_bytes()).hexdigest(),
         lay.value_units, cal.source, dict(frames.defects), list(frames.examples), alignment)
 
+    _write_import(session_path, out_path, csv_path, device, lay, frames, log_ns, pressure,
+                  raw, summ, geometry, cal, alignment, report)
+    return report
+
+
+def _write_import(session_path: Path, out_path: Path, csv_path: Path, device: str,
+                  lay: CsvLayout, frames: CsvFrames, log_ns: np.ndarray, pressure: np.ndarray,
+                  raw: np.ndarray, summ: dict[str, np.ndarray], geometry: Any,
+                  cal: Calibration, alignment: Alignment, report: ImportReport) -> None:
+    """Write the new session file: a copy of the session plus the imported streams, the
+    geometry and calibration attachments and the ``import/<device>`` report, through the
+    session's own writer (the same channel metadata as a live recording)."""
     grid_schema = grid()
     cells = np.stack([pressure, raw], -1).astype(np.float32)
     row_pitch, col_pitch = geometry.pitch_mm
-    with open(out_path, "xb") as out:
-        w = Writer(out, compression=CompressionType.ZSTD)
-        copy_records(session_path, w, library="touchrig import")
+    with SessionWriter(out_path, flush_interval_s=3600.0,
+                       library=f"{LIBRARY} import") as w:
+        w.copy_session(session_path)
         ids = {}
+        how = f"imported from {csv_path.name}, aligned by {alignment.method}"
         for stream, schema, units, frame_id in (
                 ("pressure", grid_schema, {"pressure_kpa": "kPa", "raw_counts": "counts"},
                  device), ("summary", SUMMARY_SCHEMA, SUMMARY_UNITS, "arm")):
-            sid = w.register_schema(schema.name, schema.encoding, schema.data)
-            ids[stream] = w.register_channel(
-                f"/{device}/{stream}", schema.message_encoding, sid,
-                {"device": device, "plugin": "tactarray", "stream": stream,
-                 "nominal_rate_hz": repr(float(lay.rate_hz)), "units": json.dumps(units),
-                 "frame_id": frame_id, "imported_from": csv_path.name,
-                 "description": f"imported from {csv_path.name}, aligned by "
-                 f"{alignment.method}"})
+            # publish_time is the export's own time column: the vendor software's clock
+            spec = StreamSpec(stream, schema, float(lay.rate_hz), units, frame_id, how)
+            ids[stream] = w.add_stream(device, "tactarray", spec,
+                                       extra={"imported_from": csv_path.name})
         for i in range(len(log_ns)):
             t = int(log_ns[i])
             pub = max(0, round(float(frames.time_s[i]) * 1e9))
-            seq = int(frames.index[i]) & 0xFFFFFFFF
-            w.add_message(ids["pressure"], t, grid_schema.encode(
+            seq = int(frames.index[i])
+            w.write(ids["pressure"], grid_schema.encode(
                 {"values": cells[i], "cell_size_mm": (col_pitch, row_pitch),
-                 "fields": GRID_FIELDS}, t, device), pub, seq)
+                 "fields": GRID_FIELDS}, t, device), log_time_ns=t, publish_time_ns=pub,
+                sequence=seq)
             row = summary_row(summ, i)
             row["counter"] = int(frames.index[i])
-            w.add_message(ids["summary"], t, SUMMARY_SCHEMA.encode(row, t, "arm"), pub, seq)
+            w.write(ids["summary"], SUMMARY_SCHEMA.encode(row, t, "arm"), log_time_ns=t,
+                    publish_time_ns=pub, sequence=seq)
         t0 = int(log_ns[0])
-        w.add_attachment(t0, t0, f"{device}/geometry.json", "application/json",
-                         json.dumps(geometry.describe()).encode())
+        w.add_attachment(f"{device}/geometry.json", json.dumps(geometry.describe()).encode(),
+                         media_type="application/json", log_time_ns=t0)
         if cal.text:
-            w.add_attachment(t0, t0, f"{device}/calibration.txt", "text/plain", cal.text)
+            w.add_attachment(f"{device}/calibration.txt", cal.text, media_type="text/plain",
+                             log_time_ns=t0)
         w.add_metadata(f"import/{device}", {"report": json.dumps(report.as_dict(),
                                                                   default=_jsonable)})
-        w.finish()  # type: ignore[no-untyped-call]
-    return report
 
 
 def _jsonable(obj: Any) -> Any:
