@@ -396,7 +396,12 @@ def _cross_check(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any],
 
 def _check_plugins(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any],
                    key_marks: Mapping[Path_, Any]) -> Iterator[RigIssue]:
-    from devices.errors import DeviceNotAvailableError, PluginNotFoundError, TransportURLError
+    from devices.errors import (
+        DeviceNotAvailableError,
+        PluginLoadError,
+        PluginNotFoundError,
+        TransportURLError,
+    )
     from devices.registry import get_plugin
     from devices.urls import parse_url
 
@@ -406,7 +411,7 @@ def _check_plugins(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any
             continue
         try:
             cls = get_plugin(plugin)
-        except PluginNotFoundError as err:
+        except (PluginNotFoundError, PluginLoadError) as err:
             line, col = _lookup(marks, ("devices", i, "plugin"))
             yield RigIssue(file, line, col, f"devices[{i}].plugin", f"found '{plugin}'; {err}")
             continue

@@ -15,6 +15,7 @@ __all__ = [
     "DeviceNotFoundError",
     "DeviceProtocolError",
     "DeviceTimeoutError",
+    "PluginLoadError",
     "PluginNotFoundError",
     "SettingsError",
     "TouchrigError",
@@ -60,6 +61,11 @@ class DeviceError(TouchrigError):
 
 class DeviceNotAvailableError(DeviceError, NotImplementedError):
     """The plugin cannot run on this machine (a vendor SDK or library is missing)."""
+
+
+class PluginLoadError(DeviceNotAvailableError):
+    """The plugin's module raised on import, or lacks the class its registration names: a
+    broken plugin (not a missing SDK), reported when a rig names it."""
 
 
 class DeviceInitError(DeviceError):

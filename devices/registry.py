@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import TYPE_CHECKING
 
-from devices.errors import DeviceNotAvailableError, PluginNotFoundError
+from devices.errors import DeviceNotAvailableError, PluginLoadError, PluginNotFoundError
 
 if TYPE_CHECKING:
     from devices.base import Device
@@ -70,6 +70,9 @@ def get_plugin(name: str) -> type[Device]:
         No plugin of that name; the message lists the installed ones.
     DeviceNotAvailableError
         The plugin's module does not import here (a missing SDK, say).
+    PluginLoadError
+        The plugin's module raised something else on import, or lacks the class (a broken
+        plugin; a :class:`DeviceNotAvailableError` too).
     """
     table = _table()
     if name not in table:
@@ -77,7 +80,7 @@ def get_plugin(name: str) -> type[Device]:
             f"no device plugin named '{name}'; installed plugins: {', '.join(sorted(table))}. "
             "A lab plugin registers under the entry-point group 'touchrig.devices'."
         )
-    target, _origin = table[name]
+    target, origin = table[name]
     module_name, _, attr = target.partition(":")
     try:
         module = importlib.import_module(module_name)
@@ -86,7 +89,20 @@ def get_plugin(name: str) -> type[Device]:
             name, f"plugin module {module_name} does not import: {err}",
             fix="Install the plugin's extra or SDK (see `touchrig devices`)",
         ) from err
-    cls: type[Device] = getattr(module, attr)
+    except Exception as err:  # a plugin's import may raise anything (python-can does this too)
+        raise PluginLoadError(
+            name, f"plugin module {module_name} ({origin}) failed on import: "
+            f"{type(err).__name__}: {err}",
+            fix="The plugin is broken: fix or reinstall it, or remove it from the rig",
+        ) from err
+    try:
+        cls: type[Device] = getattr(module, attr)
+    except Exception as err:
+        raise PluginLoadError(
+            name, f"plugin module {module_name} ({origin}) has no class {attr!r}",
+            fix="The plugin's registration names a class its module lacks: fix or "
+            "reinstall the plugin",
+        ) from err
     return cls
 
 

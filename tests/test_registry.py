@@ -64,3 +64,51 @@ def test_plugin_whose_sdk_is_missing_fails_only_when_used(lab_package: Path) -> 
     assert infos["lab-broken"].available is False
     assert infos["lab-force"].available is True
     assert infos["sim-signal"].has_emulator
+
+
+@pytest.fixture
+def broken_plugins(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Two broken built-in entries: a module that raises RuntimeError on import, and one
+    that lacks the class its registration names."""
+    (tmp_path / "mylab_raises.py").write_text(
+        "raise RuntimeError('licence server unreachable')\n")
+    (tmp_path / "mylab_noclass.py").write_text("class Other:\n    pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(registry.BUILTIN, "lab-raises", "mylab_raises:Sensor")
+    monkeypatch.setitem(registry.BUILTIN, "lab-noclass", "mylab_noclass:Sensor")
+    yield tmp_path
+    for mod in ("mylab_raises", "mylab_noclass"):
+        sys.modules.pop(mod, None)
+
+
+def test_a_plugin_that_raises_on_import_is_reported_not_raised(broken_plugins: Path) -> None:
+    from devices.errors import PluginLoadError
+
+    with pytest.raises(PluginLoadError, match="lab-raises.*RuntimeError: licence server "
+                       "unreachable"):
+        registry.get_plugin("lab-raises")
+    with pytest.raises(PluginLoadError, match="lab-noclass.*no class 'Sensor'"):
+        registry.get_plugin("lab-noclass")
+    infos = {p.name: p for p in registry.iter_plugins()}
+    assert infos["lab-raises"].available is False
+    assert "licence server unreachable" in infos["lab-raises"].reason
+
+
+@pytest.mark.parametrize("plugin", ["lab-raises", "lab-noclass"])
+def test_check_and_record_of_a_rig_with_a_broken_plugin_exit_2_without_traceback(
+        broken_plugins: Path, tmp_path: Path, plugin: str,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from acquire.cli import main
+
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(f"name: broken\ndevices:\n  - name: force\n    plugin: {plugin}\n"
+                   "    url: sim://x\n")
+    assert main(["check", str(rig)]) == 2
+    err = capsys.readouterr().err
+    assert "rig.yaml:4" in err and "devices[0].plugin" in err and plugin in err
+    assert "Traceback" not in err
+    assert main(["record", str(rig), "--auto", "--duration", "1",
+                 "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert plugin in err and "nothing was started" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
