@@ -26,6 +26,8 @@ from pydantic import (
     model_validator,
 )
 
+from devices.errors import TouchrigError
+
 log = logging.getLogger(__name__)
 
 __all__ = [
@@ -191,7 +193,7 @@ class RigIssue:
         return f"{self.file}:{self.line}:{self.column}: {self.key or '(top)'}: {self.message}"
 
 
-class RigError(ValueError):
+class RigError(TouchrigError, ValueError):
     """The rig file is invalid; ``issues`` lists every problem found."""
 
     def __init__(self, issues: list[RigIssue]) -> None:

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from devices.errors import TouchrigError
 from devices.schemas import JsonSchema, json_schema
 
 log = logging.getLogger(__name__)
@@ -51,7 +52,7 @@ _FIX_PATH = ("Give settings.dbc the path of the bus's DBC file (relative paths a
              "working directory the recorder runs in)")
 
 
-class DbcError(ValueError):
+class DbcError(TouchrigError, ValueError):
     """A DBC file, or a selection of its messages and signals, cannot be used.
 
     Raised from the settings validators (so ``touchrig check`` reports it at its line) and
