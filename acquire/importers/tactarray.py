@@ -128,33 +128,8 @@ def read_csv(path: str | Path, layout: CsvLayout | None = None) -> CsvFrames:
     """
     lay = layout or CsvLayout()
     path = Path(path)
-    try:
-        with open(path, encoding="utf-8-sig", errors="replace", newline="") as f:
-            all_lines = list(csv.reader(f, delimiter=lay.delimiter))
-    except OSError as err:
-        raise CsvImportError(path, f"cannot read the export: {err.strerror or err}",
-                           fix="Check the path of the CSV file") from err
-    data = all_lines[lay.header_rows:]
-    first = lay.first_element_column
-    n_el = lay.elements
-    numbered = [(lay.header_rows + 1 + i, cells) for i, cells in enumerate(data)
-                if any(c.strip() for c in cells)]
-    if not numbered:
-        raise CsvImportError(path, f"no data lines after {lay.header_rows} header line(s)",
-                           setting="layout.header_rows",
-                           fix="Check layout.header_rows and that the export is not empty")
-    for _, cells in numbered:  # a trailing separator leaves one empty cell
-        if len(cells) > first + n_el and not cells[-1].strip():
-            cells.pop()
-    counts = Counter(len(cells) - first for _, cells in numbered)
-    typical, _ = counts.most_common(1)[0]
-    if typical != n_el:
-        raise CsvImportError(
-            path, f"its lines have {typical} element columns (from column "
-            f"{first}), the layout expects {lay.rows} x {lay.cols} = {n_el}: the export is "
-            "of another mat or another layout", setting="layout.rows, layout.cols",
-            fix="Set layout.rows, layout.cols and layout.first_element_column to the export's "
-            "layout")
+    numbered = _data_lines(path, lay)
+    first, n_el = lay.first_element_column, lay.elements
     out = CsvFrames(np.zeros(0), np.zeros(0, np.int64), np.zeros((0, lay.rows, lay.cols)),
                     len(numbered))
     times: list[float] = []
@@ -186,36 +161,12 @@ def read_csv(path: str | Path, layout: CsvLayout | None = None) -> CsvFrames:
                 idx = int(float(cells[lay.index_column]))
             except (ValueError, IndexError):
                 out.note("bad_index", 1, f"{where}: no readable frame index")
-        cell_values = cells[first:first + n_el]
         if len(cells) - first > n_el:
             out.note("long_lines", 1, f"{where}: {len(cells) - first - n_el} extra cells "
                      "ignored")
-        try:
-            vals = np.array(cell_values, dtype=np.float64)
-            if len(vals) != n_el:
-                raise ValueError
-        except ValueError:
-            vals = np.full(n_el, np.nan)
-            missing = bad = 0
-            for i, cell in enumerate(cell_values):
-                if not cell.strip():
-                    missing += 1
-                    continue
-                try:
-                    vals[i] = float(cell)
-                except ValueError:
-                    bad += 1
-            short = n_el - len(cell_values)
-            if short:
-                out.note("short_lines", 1, f"{where}: {short} cells missing at the end")
-            if missing + short:
-                out.note("missing_cells", missing + short,
-                         f"{where}: {missing + short} element cells missing")
-            if bad:
-                out.note("bad_cells", bad, f"{where}: {bad} cells are not numbers")
         times.append(t)
         index.append(idx)
-        rows.append(vals)
+        rows.append(_element_values(cells[first:first + n_el], n_el, where, out))
         last_t = t
     if not rows:
         raise CsvImportError(path, "no line has a readable time", setting="layout.time_column",
@@ -229,6 +180,70 @@ def read_csv(path: str | Path, layout: CsvLayout | None = None) -> CsvFrames:
                  f"{path.name}: the frame index skips {int((gaps > 1).sum())} time(s): "
                  "frames missing from the export")
     return out
+
+
+def _data_lines(path: Path, lay: CsvLayout) -> list[tuple[int, list[str]]]:
+    """(line number, cells) of every non-blank data line, a trailing separator's empty cell
+    removed; checks that the lines have the layout's number of element columns."""
+    try:
+        with open(path, encoding="utf-8-sig", errors="replace", newline="") as f:
+            all_lines = list(csv.reader(f, delimiter=lay.delimiter))
+    except OSError as err:
+        raise CsvImportError(path, f"cannot read the export: {err.strerror or err}",
+                           fix="Check the path of the CSV file") from err
+    data = all_lines[lay.header_rows:]
+    first = lay.first_element_column
+    n_el = lay.elements
+    numbered = [(lay.header_rows + 1 + i, cells) for i, cells in enumerate(data)
+                if any(c.strip() for c in cells)]
+    if not numbered:
+        raise CsvImportError(path, f"no data lines after {lay.header_rows} header line(s)",
+                           setting="layout.header_rows",
+                           fix="Check layout.header_rows and that the export is not empty")
+    for _, cells in numbered:  # a trailing separator leaves one empty cell
+        if len(cells) > first + n_el and not cells[-1].strip():
+            cells.pop()
+    counts = Counter(len(cells) - first for _, cells in numbered)
+    typical, _ = counts.most_common(1)[0]
+    if typical != n_el:
+        raise CsvImportError(
+            path, f"its lines have {typical} element columns (from column "
+            f"{first}), the layout expects {lay.rows} x {lay.cols} = {n_el}: the export is "
+            "of another mat or another layout", setting="layout.rows, layout.cols",
+            fix="Set layout.rows, layout.cols and layout.first_element_column to the export's "
+            "layout")
+    return numbered
+
+
+def _element_values(cell_values: list[str], n_el: int, where: str,
+                    out: CsvFrames) -> np.ndarray:
+    """The ``n_el`` element values of one line; missing or unreadable cells are NaN and
+    counted in ``out``."""
+    try:
+        vals = np.array(cell_values, dtype=np.float64)
+        if len(vals) == n_el:
+            return vals
+    except ValueError:
+        pass
+    vals = np.full(n_el, np.nan)
+    missing = bad = 0
+    for i, cell in enumerate(cell_values):
+        if not cell.strip():
+            missing += 1
+            continue
+        try:
+            vals[i] = float(cell)
+        except ValueError:
+            bad += 1
+    short = n_el - len(cell_values)
+    if short:
+        out.note("short_lines", 1, f"{where}: {short} cells missing at the end")
+    if missing + short:
+        out.note("missing_cells", missing + short,
+                 f"{where}: {missing + short} element cells missing")
+    if bad:
+        out.note("bad_cells", bad, f"{where}: {bad} cells are not numbers")
+    return vals
 
 
 # -- alignment ----------------------------------------------------------------------------------
@@ -680,16 +695,7 @@ def import_csv(
     csv_path, session_path, out_path = Path(csv_path), Path(session_path), Path(out_path)
     lay = layout if isinstance(layout, CsvLayout) else CsvLayout.model_validate(
         dict(layout or {}))
-    given = dict(settings or {})
-    for key in ("rows", "cols"):
-        if key in given and given[key] != getattr(lay, key):
-            raise CsvImportError(csv_path, f"settings.{key} = {given[key]} but the layout has "
-                               f"{getattr(lay, key)}", setting=f"settings.{key}",
-                               fix="Leave rows and cols to the layout")
-    given.update(rows=lay.rows, cols=lay.cols, rate_hz=lay.rate_hz)
-    from devices.tactarray.device import TactArray
-
-    st: TactArraySettings = TactArray.validate_settings(given, device=device)
+    st = _import_settings(csv_path, lay, settings, device)
     if out_path.exists():
         raise CsvImportError(out_path, "exists; the import writes a new file and overwrites "
                            "nothing", setting="out_path", fix="Choose another output path")
@@ -701,20 +707,7 @@ def import_csv(
 
     frames = read_csv(csv_path, lay)
     geometry = mat_geometry(lay.rows, lay.cols, st.geometry, device=device)
-    cal: Calibration
-    if st.calibration:
-        cal = load_calibration(st.calibration, rows=lay.rows, cols=lay.cols,
-                               units=st.calibration_units, order=st.calibration_order,
-                               device=device)
-    else:
-        cal = Calibration.linear(lay.rows, lay.cols, st.kpa_per_count, st.zero_counts)
-    if lay.value_units == "counts":
-        raw = frames.values
-        pressure = cal.apply(raw)
-    else:
-        raw = np.full(frames.values.shape, np.nan)
-        pressure = frames.values * KPA_PER_UNIT[lay.value_units]
-        pressure[:, cal.status == 2] = np.nan
+    cal, raw, pressure = _calibrate(frames, lay, st, device)
     summ = summarise_many(pressure, geometry, threshold_kpa=st.contact_threshold_kpa,
                           saturation_kpa=st.range_psi * PSI_KPA)
 
@@ -774,6 +767,43 @@ def import_csv(
     _write_import(session_path, out_path, csv_path, device, lay, frames, log_ns, pressure,
                   raw, summ, geometry, cal, alignment, report)
     return report
+
+
+def _import_settings(csv_path: Path, lay: CsvLayout, settings: Mapping[str, Any] | None,
+                     device: str) -> TactArraySettings:
+    """The ``tactarray`` settings of the import; ``rows`` and ``cols`` are the layout's."""
+    given = dict(settings or {})
+    for key in ("rows", "cols"):
+        if key in given and given[key] != getattr(lay, key):
+            raise CsvImportError(csv_path, f"settings.{key} = {given[key]} but the layout has "
+                               f"{getattr(lay, key)}", setting=f"settings.{key}",
+                               fix="Leave rows and cols to the layout")
+    given.update(rows=lay.rows, cols=lay.cols, rate_hz=lay.rate_hz)
+    from devices.tactarray.device import TactArray
+
+    st: TactArraySettings = TactArray.validate_settings(given, device=device)
+    return st
+
+
+def _calibrate(frames: CsvFrames, lay: CsvLayout, st: TactArraySettings,
+               device: str) -> tuple[Calibration, np.ndarray, np.ndarray]:
+    """(calibration, raw counts, pressure in kPa) of the export's frames, as the live driver
+    calibrates; raw counts are NaN for an export already in pressure units."""
+    cal: Calibration
+    if st.calibration:
+        cal = load_calibration(st.calibration, rows=lay.rows, cols=lay.cols,
+                               units=st.calibration_units, order=st.calibration_order,
+                               device=device)
+    else:
+        cal = Calibration.linear(lay.rows, lay.cols, st.kpa_per_count, st.zero_counts)
+    if lay.value_units == "counts":
+        raw = frames.values
+        pressure = cal.apply(raw)
+    else:
+        raw = np.full(frames.values.shape, np.nan)
+        pressure = frames.values * KPA_PER_UNIT[lay.value_units]
+        pressure[:, cal.status == 2] = np.nan
+    return cal, raw, pressure
 
 
 def _write_import(session_path: Path, out_path: Path, csv_path: Path, device: str,
