@@ -282,6 +282,30 @@ class MessageDecoder:
         return next(f.field for f in self.fields if f.signal == self.sequence_signal)
 
 
+def _counter_modulo(msg: Any, seq_sig: str, *, path: str) -> int:
+    """The wrap-around of a message's rolling-counter signal (2 ** its length in bits).
+
+    Raises
+    ------
+    DbcError
+        When the message has no such signal, or it is not an unscaled unsigned integer.
+    """
+    name = str(msg.name)
+    sig_names = [str(s.name) for s in msg.signals]
+    if seq_sig not in sig_names:
+        raise DbcError(f"message '{name}' of DBC file '{path}' has no signal named "
+                       f"'{seq_sig}'", setting=f"settings.sequence_signals.{name}",
+                       fix=f"Signals of {name}: {', '.join(sig_names)}")
+    sig = msg.get_signal_by_name(seq_sig)
+    if sig.is_float or sig.is_signed or sig.scale != 1 or sig.offset != 0:
+        raise DbcError(f"signal '{seq_sig}' of '{name}' is not an unscaled unsigned "
+                       "integer, so it cannot be a rolling counter",
+                       setting=f"settings.sequence_signals.{name}",
+                       fix="Name the message's counter signal, or leave it out to "
+                       "count samples")
+    return 1 << int(sig.length)
+
+
 def build_decoders(
     db: Any,
     *,
@@ -343,20 +367,9 @@ def build_decoders(
         seq_sig = sequence_signals.get(name)
         modulo = 0
         if seq_sig is not None:
-            if seq_sig not in sig_names:
-                raise DbcError(f"message '{name}' of DBC file '{path}' has no signal named "
-                               f"'{seq_sig}'", setting=f"settings.sequence_signals.{name}",
-                               fix=f"Signals of {name}: {', '.join(sig_names)}")
-            sig = msg.get_signal_by_name(seq_sig)
-            if sig.is_float or sig.is_signed or sig.scale != 1 or sig.offset != 0:
-                raise DbcError(f"signal '{seq_sig}' of '{name}' is not an unscaled unsigned "
-                               "integer, so it cannot be a rolling counter",
-                               setting=f"settings.sequence_signals.{name}",
-                               fix="Name the message's counter signal, or leave it out to "
-                               "count samples")
+            modulo = _counter_modulo(msg, seq_sig, path=path)
             if seq_sig not in keep:
                 keep.append(seq_sig)
-            modulo = 1 << int(sig.length)
         fields = tuple(_signal_field(s) for s in msg.signals if s.name in keep)
         stream = f"{name}_message" if name in RESERVED_STREAMS else name
         if stream in streams:

@@ -774,19 +774,10 @@ class StreamParser:
         while pos < n:
             b = buf[pos]
             if binary and b & 0x80:
-                if pos + 1 >= n:
+                used = self._binary_word_at(buf, pos, n, out)
+                if used == 0:
                     break
-                b2 = buf[pos + 1]
-                if b2 & 0x80:  # H then H: the first lost its L
-                    self._orphan(1)
-                    pos += 1
-                    continue
-                raw = ((b & 0x7F) << 7) | b2
-                pos += 2
-                if 0 <= raw <= MAX_DISTANCE_VALUE or raw in ERROR_VALUES:
-                    out.append(Word(raw, self._take_lost()))
-                else:
-                    self._orphan(2)
+                pos += used
                 continue
             if not binary and b in _ASCII_FIELD:
                 if pos + 6 > n:
@@ -811,6 +802,22 @@ class StreamParser:
             del buf[:pos]
         return out
 
+    def _binary_word_at(self, buf: bytearray, pos: int, n: int, out: list[Event]) -> int:
+        """Bytes used by the binary word whose H byte is at ``pos`` (0: wait for its L byte);
+        a valid word is appended to ``out``, a broken one counted as orphan bytes."""
+        if pos + 1 >= n:
+            return 0
+        b2 = buf[pos + 1]
+        if b2 & 0x80:  # H then H: the first lost its L
+            self._orphan(1)
+            return 1
+        raw = ((buf[pos] & 0x7F) << 7) | b2
+        if 0 <= raw <= MAX_DISTANCE_VALUE or raw in ERROR_VALUES:
+            out.append(Word(raw, self._take_lost()))
+        else:
+            self._orphan(2)
+        return 2
+
     def _orphan(self, k: int) -> None:
         self._orphans += k
         self.garbage_bytes += k
@@ -829,55 +836,70 @@ class StreamParser:
     def _frame_at(self, buf: bytearray, pos: int, n: int) -> tuple[Event | None, int]:
         """A text frame at ``pos``: (event, used), (None, -1) for none, (None, 0) to wait."""
         b = buf[pos]
-        left = n - pos
         if b == SENSOR_ID[0]:  # 'I': ILD1 reply, or 'I' 'L' code quantity (1401 protocol)
-            if left < 3:
-                return (None, 0) if buf[pos:n] == SENSOR_ID[:left] else (None, -1)
-            if buf[pos + 1] != SENSOR_ID[1]:
-                return None, -1
-            if buf[pos + 2] == SENSOR_ID[2]:
-                if left < 4:
-                    return None, 0
-                if buf[pos + 3] != SENSOR_ID[3]:
-                    return None, -1
-                return _reply_at(buf, pos)
-            code = buf[pos + 2]
-            if not self.legacy or not code & 0x80:
-                return None, -1
+            return self._reply_frame_at(buf, pos, n)
+        if b == _ANSWER_PREFIX[0]:  # '-'
+            return _answer_at(buf, pos, n)
+        if self.banner and b == self.banner[0]:
+            return self._banner_at(buf, pos, n)
+        return None, -1
+
+    def _reply_frame_at(self, buf: bytearray, pos: int, n: int) -> tuple[Event | None, int]:
+        """An ``ILD1`` reply, or a 1401-protocol reply when ``legacy`` (see :meth:`_frame_at`)."""
+        left = n - pos
+        if left < 3:
+            return (None, 0) if buf[pos:n] == SENSOR_ID[:left] else (None, -1)
+        if buf[pos + 1] != SENSOR_ID[1]:
+            return None, -1
+        if buf[pos + 2] == SENSOR_ID[2]:
             if left < 4:
                 return None, 0
-            total = 4 + buf[pos + 3]
-            if left < total:
-                return None, 0
-            return Legacy1401Reply(code, bytes(buf[pos + 4:pos + total])), total
-        if b == _ANSWER_PREFIX[0]:  # '-'
-            m = len(_ANSWER_PREFIX)
-            if left <= m:
-                return (None, 0) if buf[pos:n] == _ANSWER_PREFIX[:left] else (None, -1)
-            if buf[pos:pos + m] != _ANSWER_PREFIX:
+            if buf[pos + 3] != SENSOR_ID[3]:
                 return None, -1
-            digit = buf[pos + m]
-            if digit & 0x80:  # a measurement word follows: no answer
-                return None, -1
-            mode = {ord("1"): 1401, ord("2"): 1402}.get(digit)
-            return ProtocolAnswer(mode, bytes(buf[pos:pos + m + 1])), m + 1
-        if self.banner and b == self.banner[0]:
-            m = len(self.banner)
-            if left < m:
-                return (None, 0) if buf[pos:n] == self.banner[:left] else (None, -1)
-            if buf[pos:pos + m] != self.banner:
-                return None, -1
-            # the message is 7-bit text up to CR LF; a byte with bit 7 set ends it early
-            i = pos + m
-            limit = min(n, pos + _MAX_BANNER)
-            while i < limit and not buf[i] & 0x80:
-                if buf[i] == 0x0A and buf[i - 1] == 0x0D:
-                    return Banner(bytes(buf[pos:i - 1]).decode("ascii", "replace")), i + 1 - pos
-                i += 1
-            if i == n and i < pos + _MAX_BANNER:
-                return None, 0
-            return Banner(bytes(buf[pos:i]).decode("ascii", "replace").rstrip("\r")), i - pos
+            return _reply_at(buf, pos)
+        code = buf[pos + 2]
+        if not self.legacy or not code & 0x80:
+            return None, -1
+        if left < 4:
+            return None, 0
+        total = 4 + buf[pos + 3]
+        if left < total:
+            return None, 0
+        return Legacy1401Reply(code, bytes(buf[pos + 4:pos + total])), total
+
+    def _banner_at(self, buf: bytearray, pos: int, n: int) -> tuple[Event | None, int]:
+        """The sensor's boot message (see :meth:`_frame_at`)."""
+        m = len(self.banner)
+        left = n - pos
+        if left < m:
+            return (None, 0) if buf[pos:n] == self.banner[:left] else (None, -1)
+        if buf[pos:pos + m] != self.banner:
+            return None, -1
+        # the message is 7-bit text up to CR LF; a byte with bit 7 set ends it early
+        i = pos + m
+        limit = min(n, pos + _MAX_BANNER)
+        while i < limit and not buf[i] & 0x80:
+            if buf[i] == 0x0A and buf[i - 1] == 0x0D:
+                return Banner(bytes(buf[pos:i - 1]).decode("ascii", "replace")), i + 1 - pos
+            i += 1
+        if i == n and i < pos + _MAX_BANNER:
+            return None, 0
+        return Banner(bytes(buf[pos:i]).decode("ascii", "replace").rstrip("\r")), i - pos
+
+
+def _answer_at(buf: bytearray, pos: int, n: int) -> tuple[Event | None, int]:
+    """The answer to a protocol query (``---R``) at ``pos`` (see ``StreamParser._frame_at``)."""
+    m = len(_ANSWER_PREFIX)
+    left = n - pos
+    if left <= m:
+        return (None, 0) if buf[pos:n] == _ANSWER_PREFIX[:left] else (None, -1)
+    if buf[pos:pos + m] != _ANSWER_PREFIX:
         return None, -1
+    digit = buf[pos + m]
+    if digit & 0x80:  # a measurement word follows: no answer
+        return None, -1
+    mode = {ord("1"): 1401, ord("2"): 1402}.get(digit)
+    return ProtocolAnswer(mode, bytes(buf[pos:pos + m + 1])), m + 1
 
 
 def _ascii_value(buf: bytearray, pos: int) -> int | None:
