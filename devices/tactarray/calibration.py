@@ -150,6 +150,39 @@ def _order_index(rows: int, cols: int, order: ElementOrder) -> np.ndarray:
     return grid.reshape(-1) if order == "row-major" else grid.T.reshape(-1)
 
 
+def _element_curve(ln: str, line_no: int, scale: float, source: str,
+                   device: str) -> tuple[int, np.ndarray, np.ndarray]:
+    """(status, raw counts, kPa) of one element line of a calibration file: status 0 with its
+    curve, 1 uncalibrated or 2 unused with an empty one."""
+    setting = "settings.calibration"
+    cells = [c.strip() for c in ln.replace(",", "\t").split("\t")]
+    cells = [c for c in cells if c]
+    try:
+        nums = [float(c) for c in cells]
+    except ValueError:
+        raise CalibrationFileError(
+            device, f"{source}:{line_no}: not a number in {ln.strip()[:60]!r}",
+            setting=setting, fix="Check that the file is a calibration file") from None
+    if len(nums) == 1:
+        return (2 if nums[0] == UNUSED else 1), np.zeros(0), np.zeros(0)
+    if len(nums) % 2 == 0:
+        raise CalibrationFileError(
+            device, f"{source}:{line_no}: {len(nums)} values; expected a raw count and "
+            "then (calibrated value, raw count) pairs", setting=setting,
+            fix="Check that the file is complete")
+    values = np.array(nums[1::2]) * scale
+    raws = np.array(nums[2::2])
+    order_ = np.argsort(raws, kind="stable")
+    raws, values = raws[order_], values[order_]
+    if len(raws) < 2:
+        return 1, np.zeros(0), np.zeros(0)
+    if np.any(np.diff(raws) <= 0):
+        raise CalibrationFileError(
+            device, f"{source}:{line_no}: two calibration points with the same raw count",
+            setting=setting, fix="Recalibrate the element or mark it unused (65535)")
+    return 0, raws, values
+
+
 def parse_calibration(text: str, *, rows: int, cols: int, units: PressureUnit = "psi",
                       order: ElementOrder = "row-major", source: str = "<text>",
                       device: str = "tactarray") -> Calibration:
@@ -195,41 +228,10 @@ def parse_calibration(text: str, *, rows: int, cols: int, units: PressureUnit = 
     scale = KPA_PER_UNIT[units]
     status = np.zeros(n, np.int8)
     curves: list[tuple[np.ndarray, np.ndarray]] = []
-    line_no = 1
-    for ln in lines[1:]:
-        line_no += 1
+    for line_no, ln in enumerate(lines[1:], start=2):
         if not ln.strip():
             continue
-        cells = [c.strip() for c in ln.replace(",", "\t").split("\t")]
-        cells = [c for c in cells if c]
-        try:
-            nums = [float(c) for c in cells]
-        except ValueError:
-            raise CalibrationFileError(
-                device, f"{source}:{line_no}: not a number in {ln.strip()[:60]!r}",
-                setting=setting, fix="Check that the file is a calibration file") from None
-        e = len(curves)
-        if len(nums) == 1:
-            status[e] = 2 if nums[0] == UNUSED else 1
-            curves.append((np.zeros(0), np.zeros(0)))
-            continue
-        if len(nums) % 2 == 0:
-            raise CalibrationFileError(
-                device, f"{source}:{line_no}: {len(nums)} values; expected a raw count and "
-                "then (calibrated value, raw count) pairs", setting=setting,
-                fix="Check that the file is complete")
-        values = np.array(nums[1::2]) * scale
-        raws = np.array(nums[2::2])
-        order_ = np.argsort(raws, kind="stable")
-        raws, values = raws[order_], values[order_]
-        if len(raws) < 2:
-            status[e] = 1
-            curves.append((np.zeros(0), np.zeros(0)))
-            continue
-        if np.any(np.diff(raws) <= 0):
-            raise CalibrationFileError(
-                device, f"{source}:{line_no}: two calibration points with the same raw count",
-                setting=setting, fix="Recalibrate the element or mark it unused (65535)")
+        status[len(curves)], raws, values = _element_curve(ln, line_no, scale, source, device)
         curves.append((raws, values))
     k = max([len(c[0]) for c in curves] + [2])
     pts_raw = np.full((n, k), np.inf)
