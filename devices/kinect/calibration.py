@@ -394,6 +394,62 @@ def _rt(path: str, entry: Mapping[str, Any], name: str) -> Extrinsics:
     return Extrinsics(rot, t_m * 1000.0)
 
 
+
+def _calibration_document(data: bytes | str | Mapping[str, Any], source: str) -> dict[str, Any]:
+    """The parsed calibration JSON, checked to hold ``CalibrationInformation.Cameras``."""
+    if isinstance(data, bytes | str):
+        text = data.decode("utf-8", "replace") if isinstance(data, bytes) else data
+        try:
+            doc = json.loads(text.rstrip("\x00"))
+        except ValueError as err:
+            raise CalibrationError(f"{source}: not JSON ({err})") from err
+    else:
+        doc = dict(data)
+    try:
+        doc["CalibrationInformation"]["Cameras"]
+    except (KeyError, TypeError) as err:
+        raise CalibrationError(f"{source}: no CalibrationInformation.Cameras; this is not "
+                               "Azure Kinect calibration JSON") from err
+    return dict(doc)
+
+
+def _camera_intrinsics(cam: Mapping[str, Any], name: str, geometry: Any,
+                       source: str) -> CameraIntrinsics:
+    """One camera's lens model from its JSON entry, at a mode's ``geometry``."""
+    model_name = str(cam.get("Intrinsics", {}).get("ModelType", ""))
+    model = _MODELS.get(model_name)
+    if model is None:
+        raise CalibrationError(f"{source}: {name} camera lens model {model_name!r} is "
+                               f"not supported (supported: {', '.join(_MODELS)})")
+    params = list(cam["Intrinsics"].get("ModelParameters", []))
+    if len(params) < 14:
+        raise CalibrationError(f"{source}: {name} camera has {len(params)} model "
+                               "parameters, 14 needed")
+    return CameraIntrinsics.from_parameters(
+        params, metric_radius=float(cam.get("MetricRadius", 0.0)), model=model,
+        geometry=geometry)
+
+
+def _footprints(u: np.ndarray, v: np.ndarray, valid: np.ndarray, c: CameraIntrinsics) \
+        -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Colour pixels covered by each depth pixel, from its four corners' projections
+    ``u``, ``v`` (4, n) in colour pixels: (first column, first row, columns, pixel count)."""
+    m = _FOOTPRINT_MARGIN_PX
+    x0 = np.ceil(u.min(axis=0) - m).astype(np.int64)
+    x1 = np.floor(u.max(axis=0) + m).astype(np.int64) + 1  # exclusive
+    y0 = np.ceil(v.min(axis=0) - m).astype(np.int64)
+    y1 = np.floor(v.max(axis=0) + m).astype(np.int64) + 1
+    x0 = np.clip(x0, 0, c.width_px)
+    x1 = np.clip(x1, 0, c.width_px)
+    y0 = np.clip(y0, 0, c.height_px)
+    y1 = np.clip(y1, 0, c.height_px)
+    nx = np.where(valid, np.maximum(x1 - x0, 0), 0)
+    ny = np.where(valid, np.maximum(y1 - y0, 0), 0)
+    # a footprint larger than 64 colour pixels a side is a projection gone wrong
+    nx = np.where((nx > 64) | (ny > 64), 0, nx)
+    return x0, y0, nx, nx * ny
+
+
 class KinectCalibration:
     """The geometry of one Azure Kinect at one depth mode and colour resolution.
 
@@ -449,40 +505,18 @@ class KinectCalibration:
         if color_resolution not in COLOR_MODE_GEOMETRY:
             raise CalibrationError(f"{source}: colour resolution {color_resolution!r} unknown; "
                                    f"choose from {', '.join(COLOR_MODE_GEOMETRY)}")
-        if isinstance(data, bytes | str):
-            text = data.decode("utf-8", "replace") if isinstance(data, bytes) else data
-            try:
-                doc = json.loads(text.rstrip("\x00"))
-            except ValueError as err:
-                raise CalibrationError(f"{source}: not JSON ({err})") from err
-        else:
-            doc = dict(data)
-        try:
-            info = doc["CalibrationInformation"]
-            cams = info["Cameras"]
-        except (KeyError, TypeError) as err:
-            raise CalibrationError(f"{source}: no CalibrationInformation.Cameras; this is not "
-                                   "Azure Kinect calibration JSON") from err
+        doc = _calibration_document(data, source)
+        info = doc["CalibrationInformation"]
+        cams = info["Cameras"]
         intr: dict[str, CameraIntrinsics] = {}
         depth_to: dict[str, Extrinsics] = {}
         for cam in cams:
             name = _LOCATIONS.get(str(cam.get("Location", "")))
             if name is None:
                 continue
-            model_name = str(cam.get("Intrinsics", {}).get("ModelType", ""))
-            model = _MODELS.get(model_name)
-            if model is None:
-                raise CalibrationError(f"{source}: {name} camera lens model {model_name!r} is "
-                                       f"not supported (supported: {', '.join(_MODELS)})")
-            params = list(cam["Intrinsics"].get("ModelParameters", []))
-            if len(params) < 14:
-                raise CalibrationError(f"{source}: {name} camera has {len(params)} model "
-                                       "parameters, 14 needed")
             geometry = (DEPTH_MODE_GEOMETRY[depth_mode] if name == "depth"
                         else COLOR_MODE_GEOMETRY[color_resolution])
-            intr[name] = CameraIntrinsics.from_parameters(
-                params, metric_radius=float(cam.get("MetricRadius", 0.0)), model=model,
-                geometry=geometry)
+            intr[name] = _camera_intrinsics(cam, name, geometry, source)
             depth_to[name] = _rt(source, cam, name)
         for sensor in info.get("InertialSensors", []):
             name = _INERTIAL.get(str(sensor.get("SensorType", "")))
@@ -649,22 +683,7 @@ class KinectCalibration:
         rays, _ = d.ray_table()
         pc = np.stack([rays[iy, ix, 0] * zs, rays[iy, ix, 1] * zs, zs], axis=-1)
         zc = to_color.apply(pc)[:, 2]
-        u = np.stack(us)
-        v = np.stack(vs)
-        m = _FOOTPRINT_MARGIN_PX
-        x0 = np.ceil(u.min(axis=0) - m).astype(np.int64)
-        x1 = np.floor(u.max(axis=0) + m).astype(np.int64) + 1  # exclusive
-        y0 = np.ceil(v.min(axis=0) - m).astype(np.int64)
-        y1 = np.floor(v.max(axis=0) + m).astype(np.int64) + 1
-        x0 = np.clip(x0, 0, c.width_px)
-        x1 = np.clip(x1, 0, c.width_px)
-        y0 = np.clip(y0, 0, c.height_px)
-        y1 = np.clip(y1, 0, c.height_px)
-        nx = np.where(valid, np.maximum(x1 - x0, 0), 0)
-        ny = np.where(valid, np.maximum(y1 - y0, 0), 0)
-        # a footprint larger than 64 colour pixels a side is a projection gone wrong
-        nx = np.where((nx > 64) | (ny > 64), 0, nx)
-        count = nx * ny
+        x0, y0, nx, count = _footprints(np.stack(us), np.stack(vs), valid, c)
         total = int(count.sum())
         out = np.zeros((c.height_px, c.width_px), dtype=np.uint16)
         if total == 0:
