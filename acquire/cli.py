@@ -305,7 +305,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
 def cmd_import(args: argparse.Namespace) -> int:
     from acquire.import_kinect import import_recording
     from acquire.store import StoreError
-    from devices.kinect.mkv import KinectRecordingError
+    from devices.kinect.frames import KinectRecordingError
 
     try:
         r = import_recording(args.recording, args.out, keep_damaged=args.keep_damaged)

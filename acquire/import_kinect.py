@@ -38,7 +38,8 @@ from pathlib import Path
 
 from acquire import __version__
 from acquire.store import SessionWriter
-from devices.kinect.mkv import KinectRecording, ReadReport
+from devices.kinect.frames import ReadReport
+from devices.kinect.mkv import MkvRecording
 from devices.kinect.recording import STREAMS, recording_items, stream_specs
 
 log = logging.getLogger(__name__)
@@ -69,7 +70,7 @@ class ImportReport:
     counts
         Messages per stream.
     read
-        How reading the recording went (:class:`devices.kinect.mkv.ReadReport`).
+        How reading the recording went (:class:`devices.kinect.frames.ReadReport`).
     elapsed_s
         Wall time of the import, s.
     log_time_anchor_ns
@@ -168,7 +169,7 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
 
     Raises
     ------
-    devices.kinect.mkv.KinectRecordingError
+    devices.kinect.frames.KinectRecordingError
         The recording is missing, not an MKV, not from an Azure Kinect or has no calibration;
         nothing is written.
     FileExistsError, FileNotFoundError
@@ -178,8 +179,8 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
     """
     t_start = time.perf_counter()
     src = Path(mkv_path)
-    rec = KinectRecording(src, calibration_json=calibration_json, verify_crc=verify_crc,
-                          keep_damaged=keep_damaged)
+    rec = MkvRecording(src, calibration_json=calibration_json, verify_crc=verify_crc,
+                        keep_damaged=keep_damaged)
     info = rec.info
     out = _resolve_out(src, Path(out_path))
     anchor_ns = log_time_anchor_ns(info.creation_time_utc)
@@ -245,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m acquire.import_kinect RECORDING.mkv OUT.mcap`` (until the CLI has it)."""
     import argparse
 
-    from devices.kinect.mkv import KinectRecordingError
+    from devices.kinect.frames import KinectRecordingError
 
     p = argparse.ArgumentParser(prog="python -m acquire.import_kinect",
                                 description="Import an Azure Kinect recording")

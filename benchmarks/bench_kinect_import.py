@@ -4,7 +4,7 @@ For each recording it times, best of ``--best-of`` runs of ``--repeat`` passes e
 
 - ``PyAV demux (floor)``: ``av.open`` and every packet's bytes, nothing else: the least any
   PyAV-based reader can cost;
-- ``reader``: :class:`devices.kinect.mkv.KinectRecording` ``frames()``: demux, the structure
+- ``reader``: :class:`devices.kinect.mkv.MkvRecording` ``frames()``: demux, the structure
   and CRC-32 check, depth and IR to uint16, IMU parsing;
 - ``import``: :func:`acquire.import_kinect.import_recording` to a session file in a
   temporary folder (reader, protobuf/JSON encoding, MCAP chunks), with zstd chunks (the

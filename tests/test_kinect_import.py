@@ -14,7 +14,8 @@ import pytest
 from acquire.import_kinect import import_recording, log_time_anchor_ns
 from devices import registry
 from devices.errors import DeviceError
-from devices.kinect.mkv import KinectRecordingError, open_recording
+from devices.kinect.frames import KinectRecordingError
+from devices.kinect.mkv import open_recording
 from processing.load import read_messages, scan
 from tests.device_contract import DeviceContract
 from tests.test_kinect_calibration import made_up_json

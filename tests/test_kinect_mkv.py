@@ -18,17 +18,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from devices.kinect.mkv import (
+from devices.kinect.frames import (
     IMU_RECORD,
     ColorFrame,
     DepthFrame,
     ImuSample,
     IrFrame,
-    KinectRecording,
     KinectRecordingError,
-    open_recording,
     parse_imu_block,
 )
+from devices.kinect.mkv import MkvRecording, open_recording
 from tests.kinect_synth import give_b16g
 from tests.test_kinect_calibration import made_up_json
 
@@ -69,12 +68,12 @@ def fixture_bytes(fixture_path: Path) -> bytes:
 
 
 @pytest.fixture(scope="module")
-def rec(fixture_path: Path) -> KinectRecording:
+def rec(fixture_path: Path) -> MkvRecording:
     return open_recording(fixture_path)
 
 
 @pytest.fixture(scope="module")
-def frames(rec: KinectRecording) -> dict[str, list]:
+def frames(rec: MkvRecording) -> dict[str, list]:
     out: dict[str, list] = {"color": [], "depth": [], "ir": [], "imu": []}
     for f in rec.frames():
         out[f.kind].append(f)
@@ -160,7 +159,7 @@ def make_k4a_mkv(path: Path, *, color: str | None = "mjpeg", frames: int = 4,
 # -- equal to the SDK -----------------------------------------------------------------------------
 
 
-def test_configuration_equals_the_sdks(rec: KinectRecording) -> None:
+def test_configuration_equals_the_sdks(rec: MkvRecording) -> None:
     i = rec.info
     assert (i.color_format, i.color_resolution) == ("MJPG", "720P")
     assert (i.tracks["color"].width_px, i.tracks["color"].height_px) == (1280, 720)
@@ -177,7 +176,7 @@ def test_configuration_equals_the_sdks(rec: KinectRecording) -> None:
     assert i.creation_time_utc.startswith("2020-08-31T15:20:37")
 
 
-def test_the_one_capture_equals_the_sdks_decode(rec: KinectRecording) -> None:
+def test_the_one_capture_equals_the_sdks_decode(rec: MkvRecording) -> None:
     caps = list(rec.captures())
     assert len(caps) == 1
     cap = caps[0]
@@ -230,7 +229,7 @@ def test_imu_sample_equals_the_sdks(frames: dict[str, list]) -> None:
     assert 9.0 < float(np.linalg.norm(s.acc_mps2)) < 10.6  # gravity
 
 
-def test_calibration_attachment_is_the_raw_json(rec: KinectRecording,
+def test_calibration_attachment_is_the_raw_json(rec: MkvRecording,
                                                 fixture_bytes: bytes) -> None:
     raw = rec.calibration_json
     assert raw in fixture_bytes
@@ -257,7 +256,7 @@ def test_imu_blocks_of_several_records_and_partial_ones() -> None:
 # -- truncated and damaged copies -----------------------------------------------------------------
 
 
-def _read_all(path: Path, **kw: object) -> tuple[KinectRecording, dict[str, list]]:
+def _read_all(path: Path, **kw: object) -> tuple[MkvRecording, dict[str, list]]:
     r = open_recording(path, **kw)  # type: ignore[arg-type]
     out: dict[str, list] = {"color": [], "depth": [], "ir": [], "imu": []}
     for f in r.frames():

@@ -1,7 +1,8 @@
 """Azure Kinect recordings without the Azure Kinect SDK.
 
-- :mod:`devices.kinect.mkv` reads a ``k4arecorder`` MKV with PyAV: the colour track as the
-  bytes recorded (MJPG, NV12, YUY2), the ``b16g`` depth and IR tracks as uint16, the IMU track,
+- :mod:`devices.kinect.mkv` reads a ``k4arecorder`` MKV (:class:`MkvRecording`; the EBML
+  walker is :mod:`devices.kinect.ebml`, the frame types :mod:`devices.kinect.frames`): the
+  colour track as the bytes recorded (MJPG, NV12, YUY2), the ``b16g`` depth and IR tracks as uint16, the IMU track,
   the ``calibration.json`` attachment and the ``K4A_*`` tags, with device timestamps as the SDK
   gives them; it checks the file's structure and CRC-32 elements and reports where a damaged
   or truncated file breaks instead of failing.
@@ -9,23 +10,21 @@
   numpy: pixel and depth to 3-D point, point to pixel, depth registered to colour and colour to
   depth (the SDK's transformation engine fails on a headless machine; this does not need it).
 - :mod:`devices.kinect.recording` is the ``kinect-recording`` device plugin: a recording played
-  as the camera of a rig. Its class is ``devices.kinect.recording.KinectRecording`` (the
-  registry's name); ``KinectRecording`` here is the file reader of :mod:`devices.kinect.mkv`.
+  as the camera of a rig.
 """
 
 from devices.kinect.calibration import CameraIntrinsics, Extrinsics, KinectCalibration
-from devices.kinect.mkv import (
+from devices.kinect.frames import (
     Capture,
     ColorFrame,
     DepthFrame,
     ImuSample,
     IrFrame,
-    KinectRecording,
     KinectRecordingError,
     ReadReport,
     RecordingInfo,
-    open_recording,
 )
+from devices.kinect.mkv import MkvRecording, open_recording
 
 __all__ = [
     "CameraIntrinsics",
@@ -36,8 +35,8 @@ __all__ = [
     "ImuSample",
     "IrFrame",
     "KinectCalibration",
-    "KinectRecording",
     "KinectRecordingError",
+    "MkvRecording",
     "ReadReport",
     "RecordingInfo",
     "open_recording",

@@ -40,7 +40,7 @@ from pydantic import Field
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
 from devices.errors import DeviceInitError, DeviceNotFoundError
 from devices.kinect import mkv
-from devices.kinect.mkv import (
+from devices.kinect.frames import (
     ColorFrame,
     DepthFrame,
     ImuSample,
@@ -214,7 +214,7 @@ def _imu_payload(s: ImuSample) -> dict[str, Any]:
             "temperature_c": None}
 
 
-def recording_items(rec: mkv.KinectRecording, *, device: str, streams: Iterable[str] = STREAMS,
+def recording_items(rec: mkv.MkvRecording, *, device: str, streams: Iterable[str] = STREAMS,
                     imu_seq_start: int = 0) -> Iterator[Item]:
     """The messages of one pass over a recording, in file order.
 
@@ -291,7 +291,7 @@ class KinectRecording(Device):
         # replay:// (a session file) is served by the base class, like every plugin's
         self.path = (Path() if self.url.startswith("replay://")
                      else recording_path(self.url, device=name))
-        self._rec: mkv.KinectRecording | None = None
+        self._rec: mkv.MkvRecording | None = None
         self._iter: Iterator[Item] | None = None
         self._next: Item | None = None
         self._cache: list[Item] | None = None
@@ -318,7 +318,7 @@ class KinectRecording(Device):
 
     # -- the recording ------------------------------------------------------------------------
 
-    def _recording(self) -> mkv.KinectRecording:
+    def _recording(self) -> mkv.MkvRecording:
         if self._rec is None:
             if not self.path.exists():
                 raise DeviceNotFoundError(
@@ -327,8 +327,8 @@ class KinectRecording(Device):
                         "also works); `touchrig devices` shows whether this plugin can run")
             s = self.settings
             try:
-                self._rec = mkv.KinectRecording(self.path, verify_crc=s.verify_crc,
-                                                keep_damaged=s.keep_damaged)
+                self._rec = mkv.MkvRecording(self.path, verify_crc=s.verify_crc,
+                                             keep_damaged=s.keep_damaged)
             except KinectRecordingError as err:
                 raise DeviceInitError(self.name, str(err), setting="url",
                                       fix=err.fix or "Give a .mkv written by k4arecorder"
