@@ -1,0 +1,1 @@
+"""Importers: files from other tools into session files."""
