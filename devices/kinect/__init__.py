@@ -2,10 +2,10 @@
 
 - :mod:`devices.kinect.mkv` reads a ``k4arecorder`` MKV (:class:`MkvRecording`; the EBML
   walker is :mod:`devices.kinect.ebml`, the frame types :mod:`devices.kinect.frames`): the
-  colour track as the bytes recorded (MJPG, NV12, YUY2), the ``b16g`` depth and IR tracks as uint16, the IMU track,
-  the ``calibration.json`` attachment and the ``K4A_*`` tags, with device timestamps as the SDK
-  gives them; it checks the file's structure and CRC-32 elements and reports where a damaged
-  or truncated file breaks instead of failing.
+  colour track as the bytes recorded (MJPG, NV12, YUY2), the ``b16g`` depth and IR tracks
+  as uint16, the IMU track, the ``calibration.json`` attachment and the ``K4A_*`` tags, with
+  device timestamps as the SDK gives them; it checks the file's structure and CRC-32
+  elements and reports where a damaged or truncated file breaks instead of failing.
 - :mod:`devices.kinect.calibration` is the Brown-Conrady geometry of the calibration JSON in
   numpy: pixel and depth to 3-D point, point to pixel, depth registered to colour and colour to
   depth (the SDK's transformation engine fails on a headless machine; this does not need it).
