@@ -303,7 +303,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 
 def cmd_import(args: argparse.Namespace) -> int:
-    from acquire.import_kinect import import_recording
+    from acquire.importers.kinect import import_recording
     from acquire.store import StoreError
     from devices.kinect.frames import KinectRecordingError
 

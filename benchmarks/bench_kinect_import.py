@@ -6,7 +6,7 @@ For each recording it times, best of ``--best-of`` runs of ``--repeat`` passes e
   PyAV-based reader can cost;
 - ``reader``: :class:`devices.kinect.mkv.MkvRecording` ``frames()``: demux, the structure
   and CRC-32 check, depth and IR to uint16, IMU parsing;
-- ``import``: :func:`acquire.import_kinect.import_recording` to a session file in a
+- ``import``: :func:`acquire.importers.kinect.import_recording` to a session file in a
   temporary folder (reader, protobuf/JSON encoding, MCAP chunks), with zstd chunks (the
   default, as sessions) and with lz4.
 
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire.import_kinect import import_recording
+from acquire.importers.kinect import import_recording
 from devices.kinect.mkv import open_recording
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository, for tests/

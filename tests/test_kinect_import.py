@@ -1,4 +1,4 @@
-"""Recording -> session file (``acquire.import_kinect``) and the ``kinect-recording`` plugin."""
+"""Recording -> session file (``acquire.importers.kinect``) and the ``kinect-recording`` plugin."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acquire.import_kinect import import_recording, log_time_anchor_ns
+from acquire.importers.kinect import import_recording, log_time_anchor_ns
 from devices import registry
 from devices.errors import DeviceError
 from devices.kinect.frames import KinectRecordingError

@@ -241,29 +241,3 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
     (log.info if result.complete else log.warning)("%s", result.summary())
     return result
 
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m acquire.import_kinect RECORDING.mkv OUT.mcap`` (until the CLI has it)."""
-    import argparse
-
-    from devices.kinect.frames import KinectRecordingError
-
-    p = argparse.ArgumentParser(prog="python -m acquire.import_kinect",
-                                description="Import an Azure Kinect recording")
-    p.add_argument("recording")
-    p.add_argument("--out", required=True)
-    p.add_argument("--keep-damaged", action="store_true")
-    args = p.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    try:
-        r = import_recording(args.recording, args.out, keep_damaged=args.keep_damaged)
-    except (KinectRecordingError, FileExistsError, FileNotFoundError) as err:
-        sys.stderr.write(f"touchrig import: {err}\n")
-        return 2
-    sys.stdout.write(f"{r.summary()}\n{r.path}\n")
-    return 0 if r.complete else 1
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
-

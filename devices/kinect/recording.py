@@ -22,7 +22,7 @@ The MCAP sequence of the image streams is the frame index (track time over the f
 so frames the recorder dropped show as gaps; the IMU's is a running count.
 
 :func:`stream_specs` and :func:`recording_items` are shared with the importer
-(:mod:`acquire.import_kinect`).
+(:mod:`acquire.importers.kinect`).
 """
 
 from __future__ import annotations
