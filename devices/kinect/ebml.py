@@ -1,23 +1,37 @@
-"""A small EBML (Matroska) walker: checks the structure and CRC-32 elements of a recording.
+"""A small EBML (Matroska) walker: the recording's blocks, its structure and CRC-32 checked.
 
-Every level-1 element and cluster child must be whole, and every element that carries a
-``CRC-32`` child (``k4arecorder``'s clusters and tags do) must match it. What is not whole is
-recorded as :class:`devices.kinect.frames.Damage`; the walker never raises on damage, only on a
-file that is not Matroska at all.
+:meth:`Walker.blocks` reads the file once, level-1 element by level-1 element. A cluster is read
+whole into one buffer (reused from cluster to cluster), its ``CRC-32`` child checked on that
+buffer, and its blocks (``SimpleBlock`` and ``BlockGroup``/``Block``, with or without lacing)
+handed out as memoryviews of it: no byte of a cluster is read twice. Every level-1 element and
+cluster child must be whole, and every element that carries a ``CRC-32`` child
+(``k4arecorder``'s clusters and tags do) must match it. What is not whole is recorded as
+:class:`devices.kinect.frames.Damage`; the walker never raises on damage, only on a file that
+is not Matroska at all.
+
+The CRC-32 is ISA-L's (``isal``, about 12 GB/s) when installed, zlib's (about 2 GB/s) otherwise:
+the same IEEE 802.3 checksum Matroska specifies.
 """
 
 from __future__ import annotations
 
 import bisect
+import io
 import logging
-import zlib
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
 
 from devices.kinect.frames import Damage, KinectRecordingError
 
+try:  # the same CRC-32, six times faster
+    from isal.isal_zlib import crc32
+except ImportError:  # pragma: no cover - isal is a dependency; zlib is the fallback
+    from zlib import crc32
+
 log = logging.getLogger(__name__)
+
+__all__ = ["Block", "EbmlError", "TrackEntry", "Walker", "element", "vint"]
 
 _EBML_ID = 0x1A45DFA3
 _DOCTYPE = 0x4282
@@ -28,6 +42,7 @@ _INFO = 0x1549A966
 _TRACK_ENTRY = 0xAE
 _TRACK_NUMBER = 0xD7
 _TRACK_NAME = 0x536E
+_TRACK_UID = 0x73C5
 _TIMECODE_SCALE = 0x2AD7B1
 _CLUSTER_TIMECODE = 0xE7
 _SIMPLE_BLOCK = 0xA3
@@ -46,73 +61,183 @@ _CLUSTER_CHILDREN = {_CLUSTER_TIMECODE, _SIMPLE_BLOCK, _BLOCK_GROUP, 0xA7, 0xAB,
 _MAX_CHECKED_BYTES = 256 * 2**20
 
 
-class _EbmlError(ValueError):
-    pass
+class EbmlError(ValueError):
+    """Bytes that are not a well-formed EBML element (used inside the walker)."""
 
 
-def _vint(buf: bytes, pos: int, *, marker: bool) -> tuple[int, int]:
-    """(value, length) of the EBML variable-size integer at ``buf[pos]``."""
+def vint(buf: bytes | bytearray | memoryview, pos: int, *, marker: bool) -> tuple[int, int]:
+    """(value, length) of the EBML variable-size integer at ``buf[pos]``.
+
+    ``marker=True`` keeps the length marker bit (element IDs), False drops it (sizes).
+    """
     if pos >= len(buf):
-        raise _EbmlError("ends inside a number")
+        raise EbmlError("ends inside a number")
     first = buf[pos]
     if first == 0:
-        raise _EbmlError(f"0x00 at byte {pos} cannot start an EBML number")
+        raise EbmlError(f"0x00 at byte {pos} cannot start an EBML number")
     length = 9 - first.bit_length()
     if pos + length > len(buf):
-        raise _EbmlError("ends inside a number")
+        raise EbmlError("ends inside a number")
     value = first if marker else first & ((0x80 >> (length - 1)) - 1)
     for b in buf[pos + 1:pos + length]:
         value = (value << 8) | b
     return value, length
 
 
-def _element(buf: bytes, pos: int) -> tuple[int, int, int | None]:
+def element(buf: bytes | bytearray | memoryview, pos: int) -> tuple[int, int, int | None]:
     """(id, header length, data size or None when unknown) of the element at ``buf[pos]``."""
-    eid, il = _vint(buf, pos, marker=True)
+    eid, il = vint(buf, pos, marker=True)
     if il > 4:
-        raise _EbmlError(f"element ID at byte {pos} is {il} bytes long (at most 4)")
-    size, sl = _vint(buf, pos + il, marker=False)
+        raise EbmlError(f"element ID at byte {pos} is {il} bytes long (at most 4)")
+    size, sl = vint(buf, pos + il, marker=False)
     unknown = size == (1 << (7 * sl)) - 1
     return eid, il + sl, None if unknown else size
 
 
-def _uint(data: bytes) -> int:
+def _uint(data: bytes | memoryview) -> int:
     return int.from_bytes(data, "big") if data else 0
 
 
-class _Scanner:
-    """Walks a Matroska file's structure alongside the demuxer, recording what is not whole.
+@dataclass(frozen=True, slots=True)
+class TrackEntry:
+    """A ``TrackEntry`` of the ``Tracks`` element: its number, UID and name."""
 
-    Call :meth:`advance_to` with a byte position; everything before it is checked first.
+    number: int
+    uid: int
+    name: str
+
+
+@dataclass(frozen=True, slots=True)
+class Block:
+    """One frame of a block (a laced block gives one per frame).
+
+    Attributes
+    ----------
+    track
+        The Matroska track number.
+    time_ns
+        Track time of the block in ns (cluster timecode + relative time, times the
+        ``TimecodeScale``).
+    pos
+        Byte offset of the block in the file (its header: track number, relative time, flags).
+    data
+        The frame's bytes: a view of the walker's cluster buffer, valid until the walker reads
+        the next cluster (copy what must outlive it).
+    damaged
+        The block's cluster failed its CRC-32.
+    """
+
+    track: int
+    time_ns: int
+    pos: int
+    data: memoryview
+    damaged: bool
+
+
+def _lace_sizes(buf: memoryview, p: int, end: int, lacing: int) -> tuple[list[int], int]:
+    """(sizes of the laced frames, offset of the first) of a laced block's lace header."""
+    if p >= end:
+        raise EbmlError("a laced block without its frame count")
+    n = buf[p] + 1
+    p += 1
+    sizes: list[int] = []
+    if lacing == 2:  # fixed-size lacing
+        total = end - p
+        if total % n:
+            raise EbmlError(f"{total} bytes do not split into {n} equal laced frames")
+        return [total // n] * n, p
+    if lacing == 1:  # Xiph lacing
+        for _ in range(n - 1):
+            size = 0
+            while True:
+                if p >= end:
+                    raise EbmlError("a Xiph lace header runs past its block")
+                b = buf[p]
+                p += 1
+                size += b
+                if b < 255:
+                    break
+            sizes.append(size)
+    else:  # EBML lacing: the first size, then signed differences
+        size, ln = vint(buf, p, marker=False)
+        p += ln
+        sizes.append(size)
+        for _ in range(n - 2):
+            raw, ln = vint(buf, p, marker=False)
+            p += ln
+            size += raw - ((1 << (7 * ln - 1)) - 1)
+            sizes.append(size)
+    last = end - p - sum(sizes)
+    if last < 0 or any(x < 0 for x in sizes):
+        raise EbmlError("laced frame sizes run past their block")
+    sizes.append(last)
+    return sizes, p
+
+
+class Walker:
+    """Walks a Matroska file's structure once, handing out its blocks and recording damage.
+
+    Parameters
+    ----------
+    path
+        The file.
+    verify_crc
+        Check every ``CRC-32`` element against its parent's data.
+
+    Raises
+    ------
+    KinectRecordingError
+        The file does not start with an EBML header of a Matroska document and a Segment.
     """
 
     def __init__(self, path: Path, *, verify_crc: bool = True) -> None:
         self.path = path
         self.verify_crc = verify_crc
         self.file_size = path.stat().st_size
-        self._f: IO[bytes] = open(path, "rb")  # noqa: SIM115 - closed in close()
+        self._f: io.FileIO = open(path, "rb", buffering=0)  # noqa: SIM115 - closed in close()
         self.damage: list[Damage] = []
         self._damage_starts: list[int] = []
         self.truncated_at: int | None = None
         self.timecode_scale_ns = 1_000_000
-        self.track_names: dict[int, str] = {}
+        self.tracks: list[TrackEntry] = []
         self.clusters = 0
         self.crc_checked = 0
-        self._segment_start, self._segment_end = self._header()
-        self.pos = self._segment_start
+        self._buf = bytearray(0)
+        self.segment_start, self.segment_end = self._header()
+        self.pos = self.segment_start
 
     def close(self) -> None:
+        """Close the file."""
         self._f.close()
+
+    @property
+    def track_names(self) -> dict[int, str]:
+        """Track number -> name, from the ``Tracks`` element walked so far."""
+        return {t.number: t.name or f"track {t.number}" for t in self.tracks}
 
     def _read(self, pos: int, n: int) -> bytes:
         self._f.seek(pos)
         return self._f.read(n)
 
+    def _read_buffer(self, pos: int, n: int) -> memoryview:
+        """``n`` bytes from ``pos`` into the reused cluster buffer (fewer at the file's end)."""
+        if len(self._buf) < n:
+            self._buf = bytearray(max(n, len(self._buf) * 5 // 4))
+        view = memoryview(self._buf)[:n]
+        self._f.seek(pos)
+        got = 0
+        while got < n:
+            k = self._f.readinto(view[got:])
+            if not k:
+                break
+            got += k
+        return view[:got]
+
     def _header(self) -> tuple[int, int]:
         head = self._read(0, 64)
         try:
-            eid, hl, size = _element(head, 0)
-        except _EbmlError:
+            eid, hl, size = element(head, 0)
+        except EbmlError:
             eid, hl, size = 0, 0, None
         if eid != _EBML_ID or size is None:
             raise KinectRecordingError(
@@ -120,16 +245,11 @@ class _Scanner:
                 "not an EBML header", fix="Give a .mkv written by k4arecorder")
         body = self._read(hl, size)
         doctype = ""
-        p = 0
         try:
-            while p < len(body):
-                cid, chl, csize = _element(body, p)
-                if csize is None:
-                    break
+            for cid, payload in self._children(body):
                 if cid == _DOCTYPE:
-                    doctype = body[p + chl:p + chl + csize].decode("ascii", "replace")
-                p += chl + csize
-        except _EbmlError:
+                    doctype = bytes(payload).decode("ascii", "replace")
+        except EbmlError:
             pass
         if doctype not in {"matroska", "webm"}:
             raise KinectRecordingError(
@@ -138,8 +258,8 @@ class _Scanner:
         seg_pos = hl + size
         head = self._read(seg_pos, 16)
         try:
-            eid, shl, ssize = _element(head, 0)
-        except _EbmlError:
+            eid, shl, ssize = element(head, 0)
+        except EbmlError:
             eid, shl, ssize = 0, 0, None
         if eid != _SEGMENT:
             raise KinectRecordingError(
@@ -157,35 +277,46 @@ class _Scanner:
     # -- results ----------------------------------------------------------------------------
 
     def _add_damage(self, d: Damage) -> None:
-        self.damage.append(d)
         i = bisect.bisect(self._damage_starts, d.start_byte)
         self._damage_starts.insert(i, d.start_byte)
-        self.damage.sort(key=lambda x: x.start_byte)
+        self.damage.insert(i, d)
         log.info("%s: %s", self.path, d.what)
-
-    def damage_at(self, pos: int) -> Damage | None:
-        """The damage covering byte ``pos``, if any (call :meth:`advance_to` first)."""
-        for d in self.damage:
-            if d.start_byte <= pos < d.end_byte:
-                return d
-        return None
 
     @property
     def done(self) -> bool:
-        return self.pos >= min(self._segment_end, self.file_size)
+        """The walk has reached the end of the segment or of the file."""
+        return self.pos >= min(self.segment_end, self.file_size)
 
     def finish(self) -> None:
-        """Check the rest of the file."""
-        self.advance_to(self.file_size)
-        if self.truncated_at is None and self._segment_end > self.file_size:
+        """Walk the rest of the file (its blocks unused) and note a missing end."""
+        for _ in self.blocks():
+            pass
+        if self.truncated_at is None and self.segment_end > self.file_size:
             self._truncated(self.file_size, f"the file ends at byte {self.file_size}, between "
-                            f"elements, but its Segment declares {self._segment_end} bytes: "
+                            f"elements, but its Segment declares {self.segment_end} bytes: "
                             "its end (later clusters or the index) is missing")
 
-    def advance_to(self, pos: int) -> None:
-        """Check every level-1 element that starts at or before ``pos``."""
-        while not self.done and self.pos <= pos:
-            self._step()
+    def head(self) -> None:
+        """Walk the level-1 elements before the first Cluster (``Info``, ``Tracks``...)."""
+        while not self.done:
+            try:
+                eid, _hl, _size = element(self._read(self.pos, 12), 0)
+            except EbmlError:
+                return
+            if eid == _CLUSTER:
+                return
+            for _ in self._step():
+                pass
+
+    def blocks(self) -> Iterator[Block]:
+        """Every block from the walk's position to the end, in file order.
+
+        Blocks of a cluster that fails its CRC-32 come with ``damaged=True``; blocks that are
+        not whole are not delivered. :attr:`damage` and :attr:`truncated_at` say what was
+        found.
+        """
+        while not self.done:
+            yield from self._step()
 
     # -- walking ------------------------------------------------------------------------------
 
@@ -206,18 +337,17 @@ class _Scanner:
             pos += chunk
         return None
 
-    def _step(self) -> None:
+    def _step(self) -> Iterator[Block]:
         p = self.pos
-        end_limit = min(self._segment_end, self.file_size)
         head = self._read(p, 12)
         try:
-            eid, hl, size = _element(head, 0)
-        except _EbmlError as err:
+            eid, hl, size = element(head, 0)
+        except EbmlError as err:
             if len(head) < 12 and p + len(head) >= self.file_size:
                 self._truncated(p, f"the file ends at byte {self.file_size} inside an "
                                 f"element header at byte {p}")
-                return
-            self._resync(p, f"damaged structure at byte {p} ({err})")
+            else:
+                self._resync(p, f"damaged structure at byte {p} ({err})")
             return
         name = _LEVEL1.get(eid)
         if name is None:
@@ -229,22 +359,32 @@ class _Scanner:
             if eid != _CLUSTER:
                 self._resync(p, f"{name} at byte {p} has an unknown size")
                 return
-            self._walk_open_cluster(p, data_start)
+            yield from self._walk_children(p, data_start, min(self.segment_end,
+                                                               self.file_size), cut=False)
             return
+        yield from self._sized(p, eid, name, data_start, size)
+
+    def _sized(self, p: int, eid: int, name: str, data_start: int,
+               size: int) -> Iterator[Block]:
+        """A level-1 element of known size at ``p``: a cluster's blocks, or a header check."""
         end = data_start + size
-        if end > self.file_size and (self._segment_end >= self.file_size):
+        if end > self.file_size and (self.segment_end >= self.file_size):
             if eid == _CLUSTER:
-                self._walk_cluster_children(p, data_start, self.file_size, truncated=True)
+                yield from self._walk_children(p, data_start, self.file_size, cut=True)
             else:
                 self._truncated(p, f"the file ends at byte {self.file_size} inside {name} "
                                 f"at byte {p}, which declares {size} bytes")
             return
+        end_limit = min(self.segment_end, self.file_size)
         if end > end_limit:
             self._resync(p, f"damaged structure at byte {p}: {name} declares {size} bytes, "
                          f"past the end of the segment at byte {end_limit}")
             return
         if eid == _CLUSTER:
-            self._check_cluster(p, data_start, end)
+            if size > _MAX_CHECKED_BYTES:
+                yield from self._walk_children(p, data_start, end, cut=False)
+            else:
+                yield from self._cluster(p, data_start, end)
         elif eid in (_TRACKS, _INFO) or (self.verify_crc and size <= _MAX_CHECKED_BYTES
                                          and eid not in (_VOID, _CRC32)):
             data = self._read(data_start, size) if size <= _MAX_CHECKED_BYTES else b""
@@ -262,12 +402,13 @@ class _Scanner:
         self._add_damage(Damage(pos, self.file_size, what))
         self.pos = self.file_size
 
-    def _check_crc(self, pos: int, name: str, data: bytes, time_us: int | None) -> bool:
+    def _check_crc(self, pos: int, name: str, data: bytes | memoryview,
+                   time_us: int | None) -> bool:
         if not self.verify_crc or len(data) < 6 or data[0] != _CRC32 or data[1] != 0x84:
             return True
         stored = int.from_bytes(data[2:6], "little")
         self.crc_checked += 1
-        if zlib.crc32(data[6:]) == stored:
+        if crc32(data[6:]) == stored:
             return True
         at = f" (track time {time_us} us)" if time_us is not None else ""
         self._add_damage(Damage(pos, pos + len(data), f"{name} at byte {pos}{at} fails its "
@@ -277,68 +418,124 @@ class _Scanner:
     def _time_us(self, timecode: int) -> int:
         return timecode * self.timecode_scale_ns // 1000
 
-    def _check_cluster(self, pos: int, data_start: int, end: int) -> None:
+    def _cluster(self, pos: int, data_start: int, end: int) -> Iterator[Block]:
+        """A whole cluster: one read, its CRC-32 on that buffer, then its blocks."""
         self.clusters += 1
-        size = end - data_start
-        if size > _MAX_CHECKED_BYTES:
-            self._walk_open_cluster(pos, data_start, end)
-            return
-        data = self._read(data_start, size)
-        timecode, bad, what = self._walk_children_buf(data, data_start)
+        data = self._read_buffer(data_start, end - data_start)
+        self.pos = end
+        found: list[tuple[int, int, int, int]] = []  # (block pos in data, end, group, _)
+        timecode, bad, what = self._children_of_cluster(data, data_start, found)
         time_us = self._time_us(timecode) if timecode is not None else None
-        if self._check_crc(pos, "Cluster", data, time_us) and bad is not None:
+        whole = self._check_crc(pos, "Cluster", data, time_us)
+        if whole and bad is not None:
             self._add_damage(Damage(bad, end, f"damaged block structure at byte {bad} in "
                                     f"the Cluster at byte {pos}: {what}", time_us))
-        self.pos = end
+        if timecode is None:
+            timecode = 0
+        for start, stop, _cid, _ in found:
+            yield from self._frames_of_block(data, start, stop, data_start, timecode,
+                                             damaged=not whole)
 
-    def _walk_children_buf(self, data: bytes, base: int
-                           ) -> tuple[int | None, int | None, str]:
-        """(cluster timecode, offset of the first bad child or None, why) of a whole cluster."""
+    def _children_of_cluster(self, data: memoryview, base: int,
+                             found: list[tuple[int, int, int, int]]
+                             ) -> tuple[int | None, int | None, str]:
+        """(cluster timecode, offset of the first bad child or None, why) of a whole cluster.
+
+        The blocks found before the first bad child are appended to ``found`` as (start, end)
+        of the block's bytes within ``data``.
+        """
         timecode: int | None = None
         p = 0
-        while p < len(data):
+        n = len(data)
+        while p < n:
             try:
-                cid, chl, csize = _element(data, p)
-            except _EbmlError as err:
+                cid, chl, csize = element(data, p)
+            except EbmlError as err:
                 return timecode, base + p, str(err)
             if cid not in _CLUSTER_CHILDREN or csize is None:
                 return timecode, base + p, f"element 0x{cid:X} does not belong in a Cluster"
-            if p + chl + csize > len(data):
+            stop = p + chl + csize
+            if stop > n:
                 return timecode, base + p, f"element at byte {base + p} runs past its Cluster"
-            if cid == _CLUSTER_TIMECODE:
+            if cid == _SIMPLE_BLOCK:
+                found.append((p + chl, stop, cid, 0))
+            elif cid == _BLOCK_GROUP:
+                block = self._block_in_group(data, p + chl, stop)
+                if block is not None:
+                    found.append((block[0], block[1], cid, 0))
+            elif cid == _CLUSTER_TIMECODE:
                 if csize > 8:
                     return timecode, base + p, f"a Timecode of {csize} bytes (at most 8)"
-                timecode = _uint(data[p + chl:p + chl + csize])
-            p += chl + csize
+                timecode = _uint(data[p + chl:stop])
+            p = stop
         return timecode, None, ""
+
+    @staticmethod
+    def _block_in_group(data: memoryview | bytes, p: int, end: int) -> tuple[int, int] | None:
+        """(start, end) of the ``Block`` inside a ``BlockGroup``'s data, or None."""
+        while p < end:
+            try:
+                cid, chl, csize = element(data, p)
+            except EbmlError:
+                return None
+            if csize is None or p + chl + csize > end:
+                return None
+            if cid == _BLOCK:
+                return p + chl, p + chl + csize
+            p += chl + csize
+        return None
+
+    def _frames_of_block(self, data: memoryview, start: int, stop: int, base: int,
+                         timecode: int, *, damaged: bool) -> Iterator[Block]:
+        """The frames of the block at ``data[start:stop]`` (``base``: data's file offset)."""
+        try:
+            track, tl = vint(data, start, marker=False)
+            if start + tl + 3 > stop:
+                raise EbmlError("a block shorter than its header")
+            rel = int.from_bytes(data[start + tl:start + tl + 2], "big", signed=True)
+            flags = data[start + tl + 2]
+            p = start + tl + 3
+            lacing = (flags >> 1) & 3
+            t_ns = (timecode + rel) * self.timecode_scale_ns
+            if not lacing:
+                yield Block(track, t_ns, base + start, data[p:stop], damaged)
+                return
+            sizes, p = _lace_sizes(data, p, stop, lacing)
+        except EbmlError as err:
+            self._add_damage(Damage(base + start, base + stop, f"damaged block at byte "
+                                    f"{base + start}: {err}"))
+            return
+        for size in sizes:
+            yield Block(track, t_ns, base + start, data[p:p + size], damaged)
+            p += size
 
     def _block_label(self, head: bytes, timecode: int | None) -> str:
         """``DEPTH block (track time 463945 us)`` from a block's first bytes, best effort."""
         try:
-            track, tl = _vint(head, 0, marker=False)
+            track, tl = vint(head, 0, marker=False)
             rel = int.from_bytes(head[tl:tl + 2], "big", signed=True)
-        except (_EbmlError, IndexError):
+        except (EbmlError, IndexError):
             return "a block"
         name = self.track_names.get(track, f"track {track}")
         if timecode is None:
             return f"the {name} block"
         return f"the {name} block (track time {self._time_us(timecode + rel)} us)"
 
-    def _walk_cluster_children(self, pos: int, data_start: int, limit: int,
-                               *, truncated: bool) -> None:
-        """Walk a cluster child by child (unknown size, too big, or cut off by the file end).
+    def _walk_children(self, pos: int, data_start: int, limit: int,
+                       *, cut: bool) -> Iterator[Block]:
+        """A cluster child by child (unknown size, too big, or cut off by the file end).
 
         Such a cluster's CRC-32 is not checked: a recorder that was killed leaves clusters of
-        unknown size, and a cut-off one cannot match.
+        unknown size, and a cut-off one cannot match. Its whole blocks are delivered.
         """
         self.clusters += 1
         p = data_start
-        timecode: int | None = None
+        timecode = 0
         while p < limit:
             head = self._read(p, 24)
             try:
-                cid, chl, csize = _element(head, 0)
-            except _EbmlError as err:
+                cid, chl, csize = element(head, 0)
+            except EbmlError as err:
                 if p + len(head) >= self.file_size and len(head) < 12:
                     self._truncated(p, f"the file ends at byte {self.file_size} inside the "
                                     f"Cluster at byte {pos}")
@@ -355,31 +552,38 @@ class _Scanner:
                 return
             end = p + chl + csize
             if end > self.file_size:
-                label = "an element"
-                if cid == _SIMPLE_BLOCK:
-                    label = self._block_label(head[chl:], timecode)
-                elif cid == _BLOCK_GROUP:
-                    inner = self._read(p + chl, 24)
-                    try:
-                        _bid, bhl, _bs = _element(inner, 0)
-                        label = self._block_label(inner[bhl:], timecode)
-                    except _EbmlError:
-                        label = "a block group"
-                self._truncated(p, f"the file ends at byte {self.file_size}, inside {label} "
-                                f"that starts at byte {p} in the Cluster at byte {pos}")
+                self._truncated(p, f"the file ends at byte {self.file_size}, inside "
+                                f"{self._child_label(p, cid, chl, head, timecode)} that "
+                                f"starts at byte {p} in the Cluster at byte {pos}")
                 return
-            if end > limit and not truncated:
+            if end > limit and not cut:
                 self._resync(p, f"damaged block structure at byte {p}: an element runs past "
                              f"the Cluster at byte {pos}")
                 return
             if cid == _CLUSTER_TIMECODE and csize <= 8:
                 timecode = _uint(self._read(p + chl, csize))
+            elif cid in (_SIMPLE_BLOCK, _BLOCK_GROUP):
+                data = self._read_buffer(p + chl, csize)
+                self.pos = end
+                span = ((0, csize) if cid == _SIMPLE_BLOCK
+                        else self._block_in_group(data, 0, csize))
+                if span is not None:
+                    yield from self._frames_of_block(data, span[0], span[1], p + chl,
+                                                     timecode, damaged=False)
             p = end
         self.pos = p
 
-    def _walk_open_cluster(self, pos: int, data_start: int, end: int | None = None) -> None:
-        self._walk_cluster_children(pos, data_start, end if end is not None else
-                                    min(self._segment_end, self.file_size), truncated=False)
+    def _child_label(self, p: int, cid: int, chl: int, head: bytes, timecode: int) -> str:
+        if cid == _SIMPLE_BLOCK:
+            return self._block_label(head[chl:], timecode)
+        if cid == _BLOCK_GROUP:
+            inner = self._read(p + chl, 24)
+            try:
+                _bid, bhl, _bs = element(inner, 0)
+                return self._block_label(inner[bhl:], timecode)
+            except EbmlError:
+                return "a block group"
+        return "an element"
 
     def _parse_info(self, data: bytes) -> None:
         for cid, payload in self._children(data):
@@ -390,22 +594,24 @@ class _Scanner:
         for cid, payload in self._children(data):
             if cid != _TRACK_ENTRY:
                 continue
-            number, name = None, ""
+            number, uid, name = None, 0, ""
             for tid, tval in self._children(payload):
                 if tid == _TRACK_NUMBER:
                     number = _uint(tval)
+                elif tid == _TRACK_UID:
+                    uid = _uint(tval)
                 elif tid == _TRACK_NAME:
-                    name = tval.decode("utf-8", "replace")
+                    name = bytes(tval).decode("utf-8", "replace")
             if number is not None:
-                self.track_names[number] = name or f"track {number}"
+                self.tracks.append(TrackEntry(number, uid, name))
 
     @staticmethod
-    def _children(data: bytes) -> Iterator[tuple[int, bytes]]:
+    def _children(data: bytes | memoryview) -> Iterator[tuple[int, bytes | memoryview]]:
         p = 0
         while p < len(data):
             try:
-                cid, chl, csize = _element(data, p)
-            except _EbmlError:
+                cid, chl, csize = element(data, p)
+            except EbmlError:
                 return
             if csize is None:
                 return

@@ -9,6 +9,7 @@ recorded; IMU samples the device's own timestamps.
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -123,6 +124,9 @@ class TrackInfo:
         Image size in pixels (0 for the IMU).
     tags
         The track's tags (``K4A_DEPTH_MODE``, ``K4A_DEPTH_TRACK``...).
+    track_number
+        The Matroska ``TrackNumber`` its blocks carry (0 when the ``Tracks`` element could
+        not be walked).
     """
 
     kind: str
@@ -132,6 +136,7 @@ class TrackInfo:
     width_px: int
     height_px: int
     tags: Mapping[str, str]
+    track_number: int = 0
 
 
 @dataclass(frozen=True)
@@ -236,7 +241,8 @@ class ColorFrame:
     track_time_us
         Time in the file (device time minus the start offset), in microseconds.
     data
-        The bytes recorded: a JPEG for MJPG (not re-encoded), the raw planes otherwise.
+        The bytes recorded: a JPEG for MJPG (not re-encoded), the raw planes otherwise (a
+        copy out of the reader's cluster buffer).
     format
         ``MJPG``, ``NV12``, ``YUY2`` or ``BGRA32``.
     width_px, height_px
@@ -286,7 +292,8 @@ class DepthFrame:
         Time in the file, in microseconds.
     depth_mm
         (height, width) uint16 depth in millimetres along the optical axis; 0 = no
-        measurement.
+        measurement. The reader converts the recorded big-endian pixels once into a buffer it
+        reuses only after every reference to this array (and its views) is gone.
     byte_offset
         Byte offset of the Matroska block in the file (its 4-byte block header, then the
         frame).
@@ -474,7 +481,10 @@ class ReadReport:
         }
 
 
-def parse_imu_block(data: bytes, *, track_time_us: int = 0,
+_IMU_STRUCT = struct.Struct("<Q3fQ3f")
+
+
+def parse_imu_block(data: bytes | memoryview, *, track_time_us: int = 0,
                     byte_offset: int = 0) -> list[ImuSample]:
     """The IMU samples of one ``IMU`` block (one or more 40-byte records).
 
@@ -486,12 +496,7 @@ def parse_imu_block(data: bytes, *, track_time_us: int = 0,
     if len(data) % IMU_RECORD.itemsize:
         raise ValueError(f"IMU block of {len(data)} bytes is not a multiple of "
                          f"{IMU_RECORD.itemsize}")
-    recs = np.frombuffer(data, IMU_RECORD)
-    out = []
-    for r in recs.tolist():
-        acc_ns, acc, gyro_ns, gyro = r
-        out.append(ImuSample(int(acc_ns) // 1000, int(gyro_ns) // 1000,
-                             (float(acc[0]), float(acc[1]), float(acc[2])),
-                             (float(gyro[0]), float(gyro[1]), float(gyro[2])),
-                             float("nan"), track_time_us, byte_offset))
-    return out
+    nan = float("nan")
+    return [ImuSample(acc_ns // 1000, gyro_ns // 1000, (ax, ay, az), (gx, gy, gz), nan,
+                      track_time_us, byte_offset)
+            for acc_ns, ax, ay, az, gyro_ns, gx, gy, gz in _IMU_STRUCT.iter_unpack(data)]

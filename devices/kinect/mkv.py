@@ -32,16 +32,17 @@ a Matroska file, not an Azure Kinect recording, or has no calibration is refused
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
+import sys
 from collections.abc import Iterable, Iterator, Mapping
-from fractions import Fraction
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from devices.kinect.ebml import _Scanner
+from devices.kinect.ebml import Block, Walker
 from devices.kinect.frames import (
     COLOR_RESOLUTIONS_PX,
     DEPTH_MODES_PX,
@@ -101,8 +102,45 @@ def _av_error_types() -> tuple[type[BaseException], ...]:
     return (av.FFmpegError, OSError, EOFError)
 
 
+def _numbered(tracks: Mapping[str, TrackInfo], walker: Walker) -> dict[str, TrackInfo]:
+    """The tracks with the ``TrackNumber`` their blocks carry (by UID tag, name or order)."""
+    entries = walker.tracks
+    by_uid = {e.uid: e.number for e in entries if e.uid}
+    by_name = {e.name.upper(): e.number for e in entries if e.name}
+    out = {}
+    for kind, t in tracks.items():
+        name = TRACK_NAMES[kind]
+        uid = t.tags.get(f"K4A_{name}_TRACK", "")
+        number = by_uid.get(int(uid)) if uid.isdigit() else None
+        if number is None:
+            number = by_name.get(name)
+        if number is None and t.stream_index < len(entries):
+            number = entries[t.stream_index].number
+        out[kind] = dataclasses.replace(t, track_number=number or 0)
+    return out
+
+
+class _ImagePool:
+    """Native uint16 images of one size, each reused once nothing else refers to it."""
+
+    def __init__(self, shape: tuple[int, int], keep: int = 4) -> None:
+        self.shape = shape
+        self.keep = keep
+        self._arrays: list[np.ndarray] = []
+
+    def take(self) -> np.ndarray:
+        arrays = self._arrays
+        for i in range(len(arrays)):
+            if sys.getrefcount(arrays[i]) == 2:  # the list's and this call's: free
+                return arrays[i]
+        img = np.empty(self.shape, np.uint16)
+        if len(arrays) < self.keep:
+            arrays.append(img)
+        return img
+
+
 class MkvRecording:
-    """An Azure Kinect recording, read with PyAV.
+    """An Azure Kinect recording: its header read with PyAV, its clusters by the EBML walker.
 
     Parameters
     ----------
@@ -113,7 +151,8 @@ class MkvRecording:
         (``k4a_device_get_raw_calibration``, pyk4a ``calibration_raw``); the file's attachment
         is used otherwise.
     verify_crc
-        Check the CRC-32 of every element that has one (one extra read of the file).
+        Check the CRC-32 of every element that has one (on the cluster as it is read, not a
+        second read).
     keep_damaged
         Deliver frames from clusters that fail their CRC-32 (otherwise they are skipped and
         counted in :attr:`ReadReport.skipped`).
@@ -135,19 +174,23 @@ class MkvRecording:
             raise KinectRecordingError(
                 self.path, "no such file" if not self.path.exists() else "not a file",
                 setting="path", fix="Give the path of a .mkv written by k4arecorder")
-        scanner = _Scanner(self.path, verify_crc=False)  # header check only
-        scanner.close()
+        walker = Walker(self.path, verify_crc=False)  # the header, Info and Tracks
+        try:
+            walker.head()
+        finally:
+            walker.close()
         try:
             container = self._open_container()
             try:
-                self.info, attachment = self._read_info(container)
+                info, attachment = self._read_info(container)
             finally:
                 container.close()
+            self.info = dataclasses.replace(info, tracks=_numbered(info.tracks, walker))
             self.calibration_json = self._calibration_bytes(attachment, calibration_json)
         except KinectRecordingError as err:
-            declared = scanner._segment_end
-            if declared > scanner.file_size:  # say so: it explains what is missing
-                raise err.noted(f"the file is truncated: it ends at byte {scanner.file_size} "
+            declared = walker.segment_end
+            if declared > walker.file_size:  # say so: it explains what is missing
+                raise err.noted(f"the file is truncated: it ends at byte {walker.file_size} "
                                 f"of the {declared} its Segment declares") from err
             raise
         self._calibration: KinectCalibration | None = None
@@ -346,7 +389,8 @@ class MkvRecording:
 
         Each call is a new pass over the file; :attr:`report` describes the last pass (final
         once the iterator is exhausted). Damaged or cut-off parts are skipped and reported,
-        never raised.
+        never raised. Depth and IR images come from a small pool of buffers: an image is
+        reused for a later frame only once nothing refers to it any more.
 
         Parameters
         ----------
@@ -360,110 +404,105 @@ class MkvRecording:
                              f"{', '.join(TRACK_NAMES)}")
         report = ReadReport(self.path)
         self.report = report
-        by_index = {t.stream_index: k for k, t in self.info.tracks.items() if k in wanted}
-        scanner = _Scanner(self.path, verify_crc=self.verify_crc)
-        container = None
+        by_number = {t.track_number: k for k, t in self.info.tracks.items()
+                     if k in wanted and t.track_number}
+        walker = Walker(self.path, verify_crc=self.verify_crc)
         completed = False
         try:
-            container = self._open_container()
-            streams = [container.streams[i] for i in by_index]
-            scanner.advance_to(0)
-            for packet in container.demux(streams):
-                if packet.size == 0 or packet.stream.index not in by_index:
+            for block in walker.blocks():
+                kind = by_number.get(block.track)
+                if kind is None:
                     continue
-                kind = by_index[packet.stream.index]
-                pos = int(packet.pos) if packet.pos is not None and packet.pos >= 0 else -1
-                if pos >= 0:
-                    scanner.advance_to(pos)
-                    damage = scanner.damage_at(pos)
-                    if damage is not None and not self.keep_damaged:
-                        report.skipped[kind] += 1
-                        continue
-                yield from self._frames_of(kind, packet, pos, report)
+                if block.damaged and not self.keep_damaged:
+                    report.skipped[kind] += 1
+                    continue
+                frame = self._frame_of(kind, block, report)
+                if frame is not None:
+                    if isinstance(frame, list):
+                        yield from frame
+                    else:
+                        yield frame
             completed = True
-        except _av_error_types() as err:
-            where = scanner.pos
-            report.problems.append(f"demuxing stopped near byte {where} "
+        except OSError as err:
+            report.problems.append(f"reading stopped near byte {walker.pos} "
                                    f"({type(err).__name__}: {err})")
             completed = True
         finally:
-            if container is not None:
-                container.close()
             if completed:
                 try:
-                    scanner.finish()
+                    walker.finish()
                 except OSError as err:
                     report.problems.append(f"checking the file failed: {err}")
                 report.finished = True
-            scanner.close()
-            report.damage = list(scanner.damage)
-            report.truncated_at_byte = scanner.truncated_at
-            report.problems[:0] = [d.what for d in scanner.damage]
+            walker.close()
+            report.damage = list(walker.damage)
+            report.truncated_at_byte = walker.truncated_at
+            report.problems[:0] = [d.what for d in walker.damage]
             if completed:
                 (log.info if report.complete else log.warning)("%s", report.summary())
 
-    def _frames_of(self, kind: str, packet: Any, pos: int, report: ReadReport
-                   ) -> Iterator[Frame]:
-        pts = packet.pts if packet.pts is not None else packet.dts
-        if pts is None:
-            report.skipped[kind] += 1
-            report.problems.append(f"a {TRACK_NAMES[kind]} block at byte {pos} has no time")
-            return
-        tb = packet.time_base or Fraction(1, 1000)
-        track_ns = int(pts) * tb.numerator * 1_000_000_000 // tb.denominator
+    def _pool(self, kind: str) -> _ImagePool:
+        pools: dict[str, _ImagePool] = self.__dict__.setdefault("_pools", {})
+        pool = pools.get(kind)
+        if pool is None:
+            t = self.info.tracks[kind]
+            pool = pools[kind] = _ImagePool((t.height_px, t.width_px))
+        return pool
+
+    def _frame_of(self, kind: str, block: Block, report: ReadReport
+                  ) -> Frame | list[ImuSample] | None:
+        track_ns = block.time_ns
         track_us = track_ns // 1000
         device_us = (track_ns + self.info.start_offset_us * 1000) // 1000
-        data = bytes(packet)
-        info = self.info
-        problem = ""
-        frame: Frame | None = None
+        data = block.data
+        pos = block.pos
         if kind == "imu":
             try:
                 samples = parse_imu_block(data, track_time_us=track_us, byte_offset=pos)
             except ValueError as err:
-                problem = f"IMU block at byte {pos}: {err}"
-            else:
-                report.counts["imu"] += len(samples)
-                report.last_track_time_us = max(report.last_track_time_us or 0, track_us)
-                yield from samples
-                return
-        elif kind in ("depth", "ir"):
-            t = info.tracks[kind]
+                return self._skip(report, kind, f"IMU block at byte {pos}: {err}")
+            report.counts["imu"] += len(samples)
+            report.last_track_time_us = max(report.last_track_time_us or 0, track_us)
+            return samples
+        frame: Frame
+        if kind in ("depth", "ir"):
+            t = self.info.tracks[kind]
             expected = t.width_px * t.height_px * 2
             if len(data) != expected:
-                problem = (f"{TRACK_NAMES[kind]} block at byte {pos} (track time {track_us} "
-                           f"us) has {len(data)} bytes, not {t.width_px}x{t.height_px}x2 = "
-                           f"{expected}")
-            else:
-                img = np.frombuffer(data, ">u2").reshape(t.height_px, t.width_px).astype(
-                    np.uint16)
-                frame = (DepthFrame(device_us, track_us, img, pos) if kind == "depth"
-                         else IrFrame(device_us, track_us, img, pos))
+                return self._skip(report, kind, (
+                    f"{TRACK_NAMES[kind]} block at byte {pos} (track time {track_us} us) has "
+                    f"{len(data)} bytes, not {t.width_px}x{t.height_px}x2 = {expected}"))
+            img = self._pool(kind).take()  # b16g is big-endian: one conversion, no view
+            np.copyto(img, np.frombuffer(data, ">u2").reshape(img.shape))
+            frame = (DepthFrame(device_us, track_us, img, pos) if kind == "depth"
+                     else IrFrame(device_us, track_us, img, pos))
         else:
-            tc = info.tracks["color"]
-            fmt = info.color_format or "MJPG"
+            tc = self.info.tracks["color"]
+            fmt = self.info.color_format or "MJPG"
             w, h = tc.width_px, tc.height_px
             raw_size = {"NV12": w * h * 3 // 2, "YUY2": w * h * 2, "BGRA32": w * h * 4}.get(fmt)
             if fmt == "MJPG":
-                if not data.startswith(_JPEG_SOI):
-                    problem = (f"COLOR block at byte {pos} (track time {track_us} us) is not "
-                               "a JPEG (no start-of-image marker)")
-                elif _JPEG_EOI not in data[-64:]:
+                if data[:2] != _JPEG_SOI:
+                    return self._skip(report, kind, (
+                        f"COLOR block at byte {pos} (track time {track_us} us) is not a JPEG "
+                        "(no start-of-image marker)"))
+                if _JPEG_EOI not in bytes(data[-64:]):
                     report.problems.append(f"COLOR block at byte {pos} (track time {track_us} "
                                            "us): the JPEG has no end-of-image marker; "
                                            "delivered as recorded")
             elif raw_size is not None and len(data) != raw_size:
-                problem = (f"COLOR block at byte {pos} (track time {track_us} us) has "
-                           f"{len(data)} bytes, not {raw_size} for {fmt} {w}x{h}")
-            if not problem:
-                frame = ColorFrame(device_us, track_us, data, fmt, w, h, pos)
-        if problem or frame is None:
-            report.skipped[kind] += 1
-            report.problems.append(problem)
-            return
+                return self._skip(report, kind, (
+                    f"COLOR block at byte {pos} (track time {track_us} us) has {len(data)} "
+                    f"bytes, not {raw_size} for {fmt} {w}x{h}"))
+            frame = ColorFrame(device_us, track_us, bytes(data), fmt, w, h, pos)
         report.counts[kind] += 1
         report.last_track_time_us = max(report.last_track_time_us or 0, track_us)
-        yield frame
+        return frame
+
+    @staticmethod
+    def _skip(report: ReadReport, kind: str, problem: str) -> None:
+        report.skipped[kind] += 1
+        report.problems.append(problem)
 
     def imu_samples(self) -> Iterator[ImuSample]:
         """The IMU samples in order (``k4a_playback_get_next_imu_sample``)."""
