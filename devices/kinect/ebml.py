@@ -86,6 +86,10 @@ def vint(buf: bytes | bytearray | memoryview, pos: int, *, marker: bool) -> tupl
 
 def element(buf: bytes | bytearray | memoryview, pos: int) -> tuple[int, int, int | None]:
     """(id, header length, data size or None when unknown) of the element at ``buf[pos]``."""
+    if pos + 1 < len(buf):  # the common case in clusters: a 1-byte ID and a 1-byte size
+        b0, b1 = buf[pos], buf[pos + 1]
+        if b0 & 0x80 and b1 & 0x80:
+            return b0, 2, None if b1 == 0xFF else b1 & 0x7F
     eid, il = vint(buf, pos, marker=True)
     if il > 4:
         raise EbmlError(f"element ID at byte {pos} is {il} bytes long (at most 4)")
@@ -489,7 +493,8 @@ class Walker:
                          timecode: int, *, damaged: bool) -> Iterator[Block]:
         """The frames of the block at ``data[start:stop]`` (``base``: data's file offset)."""
         try:
-            track, tl = vint(data, start, marker=False)
+            first = data[start] if start < stop else 0
+            track, tl = (first & 0x7F, 1) if first & 0x80 else vint(data, start, marker=False)
             if start + tl + 3 > stop:
                 raise EbmlError("a block shorter than its header")
             rel = int.from_bytes(data[start + tl:start + tl + 2], "big", signed=True)

@@ -473,7 +473,12 @@ class MkvRecording:
                     f"{TRACK_NAMES[kind]} block at byte {pos} (track time {track_us} us) has "
                     f"{len(data)} bytes, not {t.width_px}x{t.height_px}x2 = {expected}"))
             img = self._pool(kind).take()  # b16g is big-endian: one conversion, no view
-            np.copyto(img, np.frombuffer(data, ">u2").reshape(img.shape))
+            src = np.frombuffer(data, np.uint8)
+            if src.ctypes.data & 1:  # an odd address: numpy's byte swap is 4x slower there
+                scratch = self._scratch(len(data))
+                scratch[:] = src
+                src = scratch
+            np.copyto(img, src.view(">u2").reshape(img.shape))
             frame = (DepthFrame(device_us, track_us, img, pos) if kind == "depth"
                      else IrFrame(device_us, track_us, img, pos))
         else:
@@ -498,6 +503,12 @@ class MkvRecording:
         report.counts[kind] += 1
         report.last_track_time_us = max(report.last_track_time_us or 0, track_us)
         return frame
+
+    def _scratch(self, n: int) -> np.ndarray:
+        buf: np.ndarray | None = self.__dict__.get("_scratch_buf")
+        if buf is None or len(buf) < n:
+            buf = self.__dict__["_scratch_buf"] = np.empty(n, np.uint8)
+        return buf[:n]
 
     @staticmethod
     def _skip(report: ReadReport, kind: str, problem: str) -> None:

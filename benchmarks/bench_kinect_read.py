@@ -1,0 +1,194 @@
+"""Azure Kinect MKV reading: PyAV's demux floor, the reader (CRC-32 on and off), the SDK.
+
+In one run, on the fixture and on a real-layout 30 fps recording with its IMU track
+(``tests.kinect_synth.write_k4arecorder_mkv``: the fixture's capture, varied per frame, one
+CRC'd cluster per capture, IMU at 1.6 kHz), each measured in a fresh process, best of
+``--repeat`` passes (files in page cache):
+
+- ``PyAV demux (floor)``: ``av.open`` and every packet's bytes;
+- ``reader``: :meth:`devices.kinect.mkv.MkvRecording.frames` with ``verify_crc=True`` and
+  ``False``, every depth, IR and colour frame touched (``depth_mm[0, 0]``, ``data[0]``);
+- ``SDK playback``: Microsoft's libk4arecord through pyk4a-bundle (every capture's depth, IR
+  and colour, then every IMU sample), run by ``benchmarks/sdk_playback.py`` with the Python of
+  ``--sdk-python`` (a virtual environment with ``pip install pyk4a-bundle "numpy<2"``); the row
+  says so when it is absent. The first capture's depth, IR, colour and device timestamps are
+  compared on both sides (digest).
+
+Minor page faults (``ru_minflt``) of the best pass are printed beside each time.
+
+Run: ``python benchmarks/bench_kinect_read.py [--repeat 5] [--seconds 3]
+[--sdk-python .venv-sdk/bin/python]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the repository, for tests/
+FIXTURE = ROOT.parent / "shared" / "fixtures" / "azure-kinect" / "recording.mkv"
+
+
+def demux_only(path: Path) -> str:
+    import av
+
+    n = 0
+    with av.open(str(path)) as c:
+        for p in c.demux():
+            n += len(bytes(p))
+    return ""
+
+
+def reader_pass(path: Path, verify_crc: bool) -> str:
+    from devices.kinect.frames import ColorFrame, DepthFrame, IrFrame
+    from devices.kinect.mkv import open_recording
+
+    rec = open_recording(path, verify_crc=verify_crc)
+    digest = ""
+    first: list[object] = []
+    touched = 0
+    for f in rec.frames():
+        if isinstance(f, DepthFrame):
+            touched += int(f.depth_mm[0, 0])
+        elif isinstance(f, IrFrame):
+            touched += int(f.ir_counts[0, 0])
+        elif isinstance(f, ColorFrame):
+            touched += f.data[0]
+        if len(first) < 3 and f.kind != "imu":
+            first.append(f)
+    if not rec.report.complete:
+        raise SystemExit(rec.report.summary())
+    by = {f.kind: f for f in first}  # type: ignore[attr-defined]
+    h = hashlib.sha256()
+    for kind in ("depth", "ir"):
+        img = by[kind].depth_mm if kind == "depth" else by[kind].ir_counts  # type: ignore
+        h.update(np.asarray(img).astype("<u2").tobytes())
+    h.update(by["color"].data)  # type: ignore[attr-defined]
+    h.update(str((by["depth"].device_time_us, by["color"].device_time_us)).encode())  # type: ignore
+    digest = h.hexdigest()
+    return digest
+
+
+def one(kind: str, path: Path, repeat: int) -> None:
+    """Child process: time ``kind`` on ``path``; print JSON."""
+    fn = {"floor": lambda: demux_only(path), "crc": lambda: reader_pass(path, True),
+          "nocrc": lambda: reader_pass(path, False)}[kind]
+    best, faults, digest = float("inf"), 0, ""
+    for _ in range(repeat):
+        f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        t0 = time.perf_counter()
+        digest = fn()
+        t = time.perf_counter() - t0
+        if t < best:
+            best, faults = t, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
+    print(json.dumps({"seconds": best, "minflt": faults, "digest": digest}))
+
+
+def measure(python: str, script: Path, args: list[str]) -> dict[str, object] | None:
+    try:
+        out = subprocess.run([python, str(script), *args], capture_output=True, text=True,
+                             check=True, timeout=600, cwd=ROOT)
+    except (OSError, subprocess.CalledProcessError, subprocess.TimeoutExpired) as err:
+        sys.stderr.write(f"{script.name} {' '.join(args)}: {err}\n")
+        return None
+    result: dict[str, object] = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
+
+
+def build_real_layout(src: Path, out: Path, seconds: float) -> Path:
+    """A 30 fps MJPG 720p + NFOV unbinned + IMU recording in k4arecorder's layout."""
+    from devices.kinect.mkv import open_recording
+    from tests.kinect_synth import SynthCapture, write_k4arecorder_mkv
+
+    rec = open_recording(src)
+    cap = next(rec.captures())
+    assert cap.color is not None and cap.depth is not None and cap.ir is not None
+    rng = np.random.default_rng(0)
+    depth, ir = cap.depth.depth_mm, cap.ir.ir_counts
+
+    def caps() -> list[SynthCapture]:
+        out = []
+        for _ in range(round(seconds * 30)):
+            noise = rng.integers(0, 3, size=depth.shape, dtype=np.uint16)
+            out.append(SynthCapture(cap.color.data if cap.color else None,
+                                    depth + noise * (depth > 0), ir // 2 + noise))
+        return out
+
+    return write_k4arecorder_mkv(out, caps(), fps=30.0, calibration=rec.calibration_json,
+                                 start_offset_ns=rec.info.start_offset_us * 1000)
+
+
+def table(label: str, path: Path, repeat: int, sdk_python: Path | None) -> list[str]:
+    me = Path(__file__).resolve()
+    rows = []
+    res = {k: measure(sys.executable, me, ["--one", k, str(path), str(repeat)])
+           for k in ("floor", "crc", "nocrc")}
+    sdk = None
+    if sdk_python is not None and sdk_python.exists():
+        sdk = measure(str(sdk_python), me.parent / "sdk_playback.py", [str(path), str(repeat)])
+    floor = res["floor"]
+    assert floor is not None
+    floor_s = float(floor["seconds"])  # type: ignore[arg-type]
+    for name, r in (("PyAV demux (floor)", floor), ("reader, CRC-32 checked", res["crc"]),
+                    ("reader, verify_crc=False", res["nocrc"]), ("SDK playback", sdk)):
+        if r is None:
+            why = ("absent: no --sdk-python (pip install pyk4a-bundle 'numpy<2' in a venv)"
+                   if name == "SDK playback" else "failed")
+            rows.append(f"| {label} | {name} | {why} | | | |")
+            continue
+        t = float(r["seconds"])  # type: ignore[arg-type]
+        vs_sdk = (f"{t / float(sdk['seconds']):.2f}" if sdk is not None  # type: ignore[arg-type]
+                  else "-")
+        rows.append(f"| {label} | {name} | {t * 1000:.1f} | {r['minflt']} | {t / floor_s:.2f} "
+                    f"| {vs_sdk} |")
+    if sdk is not None and res["crc"] is not None:
+        same = sdk["digest"] == res["crc"]["digest"]
+        rows.append(f"| {label} | first capture equal to the SDK's (depth, IR, colour, times) "
+                    f"| {'yes' if same else 'NO'} | | | |")
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--one", nargs=3, metavar=("KIND", "PATH", "REPEAT"), help=argparse.SUPPRESS)
+    ap.add_argument("--mkv", type=Path, default=FIXTURE)
+    ap.add_argument("--repeat", type=int, default=5, help="passes per process (best is kept)")
+    ap.add_argument("--seconds", type=float, default=3.0,
+                    help="length of the real-layout 30 fps recording (0: none)")
+    ap.add_argument("--sdk-python", type=Path, default=ROOT / ".venv-sdk" / "bin" / "python",
+                    help="a Python with pyk4a-bundle and numpy<2")
+    args = ap.parse_args()
+    if args.one:
+        one(args.one[0], Path(args.one[1]), int(args.one[2]))
+        return
+    if not args.mkv.is_file():
+        raise SystemExit(f"{args.mkv} does not exist; give --mkv RECORDING.mkv")
+    sdk_python = args.sdk_python if args.sdk_python.exists() else None
+    with tempfile.TemporaryDirectory() as tmp:
+        print(f"Azure Kinect MKV reading, best of {args.repeat} passes, each kind in a fresh "
+              "process")
+        print("| recording | run | ms per pass | minor page faults | time vs floor | "
+              "time vs SDK |")
+        print("|---|---|---:|---:|---:|---:|")
+        for row in table("fixture (1 capture)", args.mkv, args.repeat, sdk_python):
+            print(row, flush=True)
+        if args.seconds > 0:
+            long = build_real_layout(args.mkv, Path(tmp) / "real30.mkv", args.seconds)
+            label = (f"k4arecorder layout, 30 fps + IMU, {args.seconds:g} s "
+                     f"({long.stat().st_size / 1e6:.0f} MB)")
+            for row in table(label, long, args.repeat, sdk_python):
+                print(row, flush=True)
+
+
+if __name__ == "__main__":
+    main()
