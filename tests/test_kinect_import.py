@@ -18,8 +18,9 @@ from devices.kinect.frames import KinectRecordingError
 from devices.kinect.mkv import open_recording
 from processing.load import read_messages, scan
 from tests.device_contract import DeviceContract
+from tests.kinect_synth import LAYOUTS
 from tests.test_kinect_calibration import made_up_json
-from tests.test_kinect_mkv import make_k4a_mkv
+from tests.test_kinect_mkv import frame_time_us, make_k4a_mkv
 
 FIXTURE = (Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "azure-kinect"
            / "recording.mkv")
@@ -163,20 +164,22 @@ def test_a_truncated_recording_imports_what_is_whole(fixture_path: Path,
     assert "INCOMPLETE" in report.summary()
 
 
-def test_a_foreign_file_writes_nothing(tmp_path: Path) -> None:
-    src = make_k4a_mkv(tmp_path / "other.mkv", k4a_tags=False, frames=1)
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_a_foreign_file_writes_nothing(tmp_path: Path, layout: str) -> None:
+    src = make_k4a_mkv(tmp_path / "other.mkv", k4a_tags=False, frames=1, layout=layout)
     out = tmp_path / "other.mcap"
     with pytest.raises(KinectRecordingError, match="other.mkv"):
         import_recording(src, out)
     assert not out.exists()
 
 
+@pytest.mark.parametrize("layout", LAYOUTS)
 @pytest.mark.parametrize(("color", "encoding", "step"), [("yuyv422", "yuyv", 2560),
                                                          ("nv12", "rgb8", 3840)])
 def test_raw_colour_recordings_import_as_raw_images(tmp_path: Path, color: str, encoding: str,
-                                                    step: int) -> None:
+                                                    step: int, layout: str) -> None:
     src = make_k4a_mkv(tmp_path / f"{color}.mkv", color=color, frames=2,
-                       calibration=json.dumps(made_up_json()).encode())
+                       calibration=json.dumps(made_up_json()).encode(), layout=layout)
     report = import_recording(src, tmp_path / f"{color}.mcap", device="cam")
     assert report.complete, report.summary()
     msgs = list(read_messages(report.path, ["/cam/color"]))
@@ -187,7 +190,8 @@ def test_raw_colour_recordings_import_as_raw_images(tmp_path: Path, color: str, 
     if encoding == "rgb8":  # converted from NV12: the colour survives
         rgb = np.frombuffer(img.data, np.uint8).reshape(720, 1280, 3)
         assert abs(int(rgb[..., 0].mean()) - 40) <= 6 and abs(int(rgb[..., 1].mean()) - 128) <= 6
-    assert [m.publish_time_ns for m in msgs] == [1_000_000_000, 1_033_000_000]
+    assert [m.publish_time_ns for m in msgs] == [
+        1_000_000_000 + frame_time_us(i, 30, layout) * 1000 for i in (0, 1)]
 
 
 # -- the plugin -----------------------------------------------------------------------------------

@@ -28,7 +28,7 @@ from devices.kinect.frames import (
     parse_imu_block,
 )
 from devices.kinect.mkv import MkvRecording, open_recording
-from tests.kinect_synth import give_b16g
+from tests.kinect_synth import LAYOUTS, SynthCapture, give_b16g, write_k4arecorder_mkv
 from tests.test_kinect_calibration import made_up_json
 
 FIXTURE = (Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "azure-kinect"
@@ -88,17 +88,71 @@ def sha_u16(img: np.ndarray) -> str:
 # -- synthetic recordings made with PyAV ----------------------------------------------------------
 
 
+def frame_time_us(i: int, fps: int, layout: str) -> int:
+    """Track time of frame ``i``: microseconds in k4arecorder's layout, ms in FFmpeg's."""
+    if layout == "k4arecorder":
+        return round(i * 1e6 / fps)
+    return round(i * 1000 / fps) * 1000
+
+
+def _test_images(i: int, color: str | None, depth_value_mm: int
+                 ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+    rgb = None
+    if color is not None:
+        rgb = np.zeros((720, 1280, 3), np.uint8)
+        rgb[..., 0] = 40 * i
+        rgb[..., 1] = 128
+    return (rgb, np.full((576, 640), depth_value_mm + i, np.uint16),
+            np.full((576, 640), 100 + i, np.uint16))
+
+
+def _make_k4arecorder_layout(path: Path, *, color: str | None, frames: int,
+                             calibration: bytes | None, k4a_tags: bool, start_offset_ns: int,
+                             depth_delay_ns: int, depth_value_mm: int, fps: int) -> Path:
+    import av
+
+    enc = None
+    if color == "mjpeg":
+        enc = av.CodecContext.create("mjpeg", "w")
+        enc.width, enc.height, enc.pix_fmt = 1280, 720, "yuvj420p"
+        enc.time_base = fractions.Fraction(1, fps)
+    caps = []
+    for i in range(frames):
+        rgb, depth, ir = _test_images(i, color, depth_value_mm)
+        data = None
+        if rgb is not None:
+            f = av.VideoFrame.from_ndarray(rgb, format="rgb24")
+            if enc is not None:
+                f = f.reformat(format="yuvj420p")
+                f.pts = i
+                data = b"".join(bytes(p) for p in enc.encode(f))
+            else:
+                data = f.reformat(format=color).to_ndarray().tobytes()
+        caps.append(SynthCapture(data, depth, ir))
+    fmt = {"mjpeg": "MJPG", "nv12": "NV12", "yuyv422": "YUY2", None: None}[color]
+    return write_k4arecorder_mkv(path, caps, fps=fps, color_format=fmt,
+                                 calibration=calibration, k4a_tags=k4a_tags,
+                                 start_offset_ns=start_offset_ns, depth_delay_ns=depth_delay_ns)
+
+
 def make_k4a_mkv(path: Path, *, color: str | None = "mjpeg", frames: int = 4,
                  calibration: bytes | None = None, k4a_tags: bool = True,
                  start_offset_ns: int = 1_000_000_000, depth_delay_ns: int = 0,
-                 depth_value_mm: int = 1000, fps: int = 30) -> Path:
-    """A small k4arecorder-like MKV: COLOR (MJPG, NV12 or YUY2), DEPTH and IR tracks.
+                 depth_value_mm: int = 1000, fps: int = 30, layout: str = "ffmpeg") -> Path:
+    """A small Azure Kinect MKV: COLOR (MJPG, NV12 or YUY2), DEPTH and IR tracks.
 
     Frame ``i`` has depth ``depth_value_mm + i`` everywhere, IR ``100 + i`` and a colour image
     whose red channel is ``40 * i``. The depth track is written ``depth_delay_ns`` after
-    colour (Matroska millisecond resolution).
+    colour. ``layout`` ``k4arecorder`` writes Microsoft's recorder's layout (with an IMU
+    track at 1.6 kHz, times in us), ``ffmpeg`` PyAV's muxer's (no IMU, times in ms).
     """
     import av
+
+    if layout == "k4arecorder":
+        return _make_k4arecorder_layout(
+            path, color=color, frames=frames, calibration=calibration, k4a_tags=k4a_tags,
+            start_offset_ns=start_offset_ns, depth_delay_ns=depth_delay_ns,
+            depth_value_mm=depth_value_mm, fps=fps)
 
     out = av.open(str(path), "w", format="matroska", options={"allow_raw_vfw": "1"})
     if k4a_tags:
@@ -434,16 +488,18 @@ def test_an_mkv_from_another_camera_is_refused_saying_what_is_missing(tmp_path: 
     assert "Integrated Camera" in msg  # what was found instead
 
 
-def test_tracks_without_k4a_tags_are_refused(tmp_path: Path) -> None:
-    p = make_k4a_mkv(tmp_path / "notags.mkv", k4a_tags=False, frames=1)
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_tracks_without_k4a_tags_are_refused(tmp_path: Path, layout: str) -> None:
+    p = make_k4a_mkv(tmp_path / "notags.mkv", k4a_tags=False, frames=1, layout=layout)
     with pytest.raises(KinectRecordingError, match="K4A_START_OFFSET_NS") as info:
         open_recording(p)
     assert str(p) in str(info.value)
 
 
+@pytest.mark.parametrize("layout", LAYOUTS)
 def test_a_recording_without_calibration_is_refused_until_one_is_given(
-        tmp_path: Path) -> None:
-    p = make_k4a_mkv(tmp_path / "nocal.mkv", frames=2)
+        tmp_path: Path, layout: str) -> None:
+    p = make_k4a_mkv(tmp_path / "nocal.mkv", frames=2, layout=layout)
     with pytest.raises(KinectRecordingError) as info:
         open_recording(p)
     msg = str(info.value)
@@ -459,14 +515,15 @@ def test_a_recording_without_calibration_is_refused_until_one_is_given(
         open_recording(p, calibration_json=b'{"something": "else"}')
 
 
+@pytest.mark.parametrize("layout", LAYOUTS)
 @pytest.mark.parametrize(("color", "fmt"), [("mjpeg", "MJPG"), ("nv12", "NV12"),
                                             ("yuyv422", "YUY2")])
 def test_a_synthetic_recording_reads_with_its_times_and_captures(
-        tmp_path: Path, color: str, fmt: str) -> None:
+        tmp_path: Path, color: str, fmt: str, layout: str) -> None:
     p = make_k4a_mkv(tmp_path / f"{color}.mkv", color=color, frames=3,
                      calibration=json.dumps(made_up_json()).encode(),
                      start_offset_ns=2_000_000_000,
-                     depth_delay_ns=4_000_000)
+                     depth_delay_ns=4_000_000, layout=layout)
     r = open_recording(p)
     assert r.info.color_format == fmt and r.info.depth_delay_us == 4000
     assert r.info.fps == pytest.approx(30.0)
@@ -475,7 +532,7 @@ def test_a_synthetic_recording_reads_with_its_times_and_captures(
     assert len(caps) == 3  # depth 4 ms after colour is still the same capture
     for i, cap in enumerate(caps):
         assert cap.color is not None and cap.depth is not None and cap.ir is not None
-        t_color = 2_000_000 + round(i * 1000 / 30) * 1000
+        t_color = 2_000_000 + frame_time_us(i, 30, layout)
         assert cap.color.device_time_us == t_color
         assert cap.depth.device_time_us == cap.ir.device_time_us == t_color + 4000
         assert int(cap.depth.depth_mm[0, 0]) == 1000 + i
@@ -486,3 +543,26 @@ def test_a_synthetic_recording_reads_with_its_times_and_captures(
         assert abs(int(rgb[..., 0].mean()) - 40 * i) <= 6  # colour survives the format
         assert abs(int(rgb[..., 1].mean()) - 128) <= 6
     assert isinstance(caps[0].color, ColorFrame) and isinstance(caps[0].ir, IrFrame)
+
+
+def test_frames_kept_by_the_caller_are_never_overwritten(tmp_path: Path) -> None:
+    p = make_k4a_mkv(tmp_path / "keep.mkv", frames=6, layout="k4arecorder",
+                     calibration=json.dumps(made_up_json()).encode())
+    depth = [f for f in open_recording(p).frames(["depth"]) if isinstance(f, DepthFrame)]
+    # six images held at once, more than the reader's pool keeps: each is still its own
+    assert [int(f.depth_mm[0, 0]) for f in depth] == [1000, 1001, 1002, 1003, 1004, 1005]
+    assert all(np.all(f.depth_mm == 1000 + i) for i, f in enumerate(depth))
+
+
+def test_the_imu_track_of_the_k4arecorder_layout(tmp_path: Path) -> None:
+    p = make_k4a_mkv(tmp_path / "imu.mkv", frames=3, layout="k4arecorder",
+                     calibration=json.dumps(made_up_json()).encode())
+    r = open_recording(p)
+    imu = list(r.imu_samples())
+    assert r.report.complete, r.report.summary()
+    # 1.6 kHz = every 625 us, in the clusters of the 3 captures: up to the last capture's
+    # time (66 667 us) plus half a frame period (16 667 us)
+    assert len(imu) == 134
+    assert [s.acc_time_us for s in imu[:3]] == [1_000_000, 1_000_625, 1_001_250]
+    assert all(s.gyro_time_us == s.acc_time_us + 100 for s in imu)
+    assert imu[0].acc_mps2 == pytest.approx((0.0, 0.0, -9.81), abs=1e-6)
