@@ -19,12 +19,15 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, NoReturn, Self
 
+import mcap.writer
+import zstandard
 from mcap.writer import CompressionType, Writer
 
 from devices.base import StreamSpec
@@ -43,6 +46,22 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
 
 
+class _ChunkZstd:
+    """Stands in for ``zstandard`` in :mod:`mcap.writer`, which compresses every chunk with
+    ``zstandard.compress(data)`` (level 3, one thread) and has no option for it: a chunk is
+    compressed by the compressor of the :class:`SessionWriter` writing in this thread (set
+    before each message), by ``zstandard.compress`` otherwise (any other mcap Writer)."""
+
+    local = threading.local()
+
+    def compress(self, data: bytes) -> bytes:
+        compressor: zstandard.ZstdCompressor | None = getattr(self.local, "compressor", None)
+        return (compressor or zstandard).compress(data)
+
+
+mcap.writer.zstandard = _ChunkZstd()  # type: ignore[attr-defined,assignment]
+
+
 class StoreError(OSError):
     """Writing the session file failed (a full disk, a removed folder)."""
 
@@ -58,6 +77,11 @@ class SessionWriter:
         Target chunk size, in bytes.
     compression
         ``zstd``, ``lz4`` or ``none``.
+    compression_level
+        zstd level (1: about 2x the speed of zstd's default 3 on depth images, for 0.9 of its
+        ratio; negative levels are faster still).
+    compression_threads
+        Threads zstd compresses a chunk with (0: in the writing thread only).
     flush_interval_s
         Longest time between flushes, in s.
     library
@@ -70,6 +94,8 @@ class SessionWriter:
         *,
         chunk_size_bytes: int = 4 * 1024 * 1024,
         compression: str = "zstd",
+        compression_level: int = 1,
+        compression_threads: int = 2,
         flush_interval_s: float = 1.0,
         library: str = LIBRARY,
     ) -> None:
@@ -85,6 +111,15 @@ class SessionWriter:
                               compression=_COMPRESSION[compression])
         self._writer.start(profile=PROFILE, library=library)
         self._add_message = self._writer.add_message
+        if compression == "zstd":
+            zc = zstandard.ZstdCompressor(level=compression_level, threads=compression_threads)
+            add, local = self._writer.add_message, _ChunkZstd.local
+
+            def add_message(*args: Any, **kwargs: Any) -> None:
+                local.compressor = zc
+                add(*args, **kwargs)
+
+            self._add_message = add_message
         self._schemas: dict[tuple[str, str, bytes], int] = {}
         self._channels: dict[str, int] = {}
         self._channel_schema: dict[str, Schema] = {}

@@ -38,6 +38,7 @@ from acquire.importers.kinect import import_recording
 from devices.kinect.mkv import open_recording
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository, for tests/
+from benchmarks.bench_kinect_read import build_real_layout
 from tests.kinect_synth import give_b16g
 
 FIXTURE = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "azure-kinect" \
@@ -121,17 +122,22 @@ def bench(label: str, path: Path, repeat: int, best_of: int, tmp: Path) -> list[
     size_mb = path.stat().st_size / 1e6
     n = [0]
 
-    def do_import(compression: str) -> None:
+    def do_import(compression: str, level: int = 1, threads: int = 2,
+                  chunk_mb: float = 16.0) -> None:
         n[0] += 1
         out = tmp / f"{n[0]}.mcap"
-        import_recording(path, out, compression=compression)
+        import_recording(path, out, compression=compression, compression_level=level,
+                         compression_threads=threads, chunk_mb=chunk_mb)
         out.unlink()
 
     rows = []
     floor, floor_cpu = best_time(lambda: demux_only(path), repeat, best_of)
     for name, fn in (("PyAV demux (floor)", lambda: demux_only(path)),
                      ("reader", lambda: reader_only(path)),
-                     ("import, zstd (default)", lambda: do_import("zstd")),
+                     ("import, zstd 3, 1 thread, 4 MiB (before)",
+                      lambda: do_import("zstd", 3, 0, 4.0)),
+                     ("import, zstd 1, 2 threads, 16 MiB (default)", lambda: do_import("zstd")),
+                     ("import, zstd -1, 2 threads, 16 MiB", lambda: do_import("zstd", -1)),
                      ("import, lz4", lambda: do_import("lz4"))):
         t, c = (floor, floor_cpu) if name.startswith("PyAV") else best_time(fn, repeat,
                                                                             best_of)
@@ -160,8 +166,9 @@ def main() -> None:
                          args.best_of, tmp):
             print(row)
         if args.seconds > 0:
-            long = build_30fps(args.mkv, tmp / "30fps.mkv", args.seconds)
-            label = f"30 fps, {args.seconds:g} s ({long.stat().st_size / 1e6:.0f} MB)"
+            long = build_real_layout(args.mkv, tmp / "30fps.mkv", args.seconds)
+            label = (f"k4arecorder layout, 30 fps + IMU, {args.seconds:g} s "
+                     f"({long.stat().st_size / 1e6:.0f} MB)")
             for row in bench(label, long, max(1, args.repeat // 5), args.best_of, tmp):
                 print(row)
 

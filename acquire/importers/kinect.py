@@ -134,7 +134,8 @@ def _resolve_out(mkv: Path, out: Path) -> Path:
 
 def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str = "kinect",
                      streams: tuple[str, ...] = STREAMS, compression: str = "zstd",
-                     chunk_mb: float = 4.0, keep_damaged: bool = False,
+                     compression_level: int = 1, compression_threads: int = 2,
+                     chunk_mb: float = 16.0, keep_damaged: bool = False,
                      verify_crc: bool = True,
                      calibration_json: bytes | str | Path | None = None) -> ImportReport:
     """Write an Azure Kinect recording into a new session file.
@@ -153,8 +154,10 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
         file has).
     compression
         ``zstd``, ``lz4`` or ``none``.
+    compression_level, compression_threads
+        zstd's level and threads (see :class:`acquire.store.SessionWriter`).
     chunk_mb
-        MCAP chunk size, MiB.
+        MCAP chunk size, MiB (16: enough for zstd's threads to share a chunk).
     keep_damaged
         Also write frames from clusters that fail their CRC-32.
     verify_crc
@@ -190,6 +193,8 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
     counts = {s.name: 0 for s in specs}
     n = 0
     with SessionWriter(out, chunk_size_bytes=int(chunk_mb * 2**20), compression=compression,
+                       compression_level=compression_level,
+                       compression_threads=compression_threads,
                        library=f"touchrig {__version__} import") as w:
         w.add_metadata("touchrig", {
             "version": __version__,
