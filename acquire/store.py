@@ -17,10 +17,13 @@ of type on a topic, never closes a stream it did not open, and finishes idempote
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import json
 import logging
 import threading
 import time
+import types
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
@@ -28,6 +31,7 @@ from typing import IO, Any, NoReturn, Self
 
 import mcap.writer
 import zstandard
+from isal.isal_zlib import crc32
 from mcap.writer import CompressionType, Writer
 
 from devices.base import StreamSpec
@@ -60,6 +64,29 @@ class _ChunkZstd:
 
 
 mcap.writer.zstandard = _ChunkZstd()  # type: ignore[attr-defined,assignment]
+# mcap's writer checks every chunk and the data section with zlib.crc32 (2 GB/s); ISA-L's is
+# the same CRC-32 at 12 GB/s (a quarter of a camera stream's write cost otherwise)
+mcap.writer.zlib = types.SimpleNamespace(crc32=crc32)  # type: ignore[attr-defined,assignment]
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters
+
+
+@functools.cache
+def _keep_chunk_memory() -> bool:
+    """Let glibc keep freed chunk buffers for the next chunk instead of unmapping them.
+
+    mcap builds every chunk in a new ``BytesIO`` (16 MiB and more for camera streams); with
+    glibc's defaults each is mapped afresh and returned at once, and the page faults of
+    re-mapping cost a third of writing a camera stream (112 000 minor faults and 170 ms of
+    CPU per 3 s of Azure Kinect depth + IR). Raising the mmap threshold to 64 MiB and the trim
+    threshold to 128 MiB keeps that memory in the heap. No-op off glibc.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(libc.mallopt(_M_MMAP_THRESHOLD, 64 << 20)
+                    and libc.mallopt(_M_TRIM_THRESHOLD, 128 << 20))
+    except (OSError, AttributeError):
+        return False
 
 
 class StoreError(OSError):
@@ -107,6 +134,7 @@ class SessionWriter:
             self.path = None
             self._stream = path_or_stream
             self._owns_stream = False
+        _keep_chunk_memory()
         self._writer = Writer(self._stream, chunk_size=chunk_size_bytes,
                               compression=_COMPRESSION[compression])
         self._writer.start(profile=PROFILE, library=library)

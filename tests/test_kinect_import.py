@@ -317,3 +317,21 @@ def test_a_rig_records_the_recording_as_its_camera(registered: None, fixture_pat
     assert any(e["kind"] == "recording_end" and e.get("device") == "cam" for e in s.events)
     (color,) = read_messages(res.path, ["/cam/color"])
     assert color.publish_time_ns == 800_222_000
+
+
+def test_the_fast_imu_json_is_the_schemas_own_encoding(tmp_path: Path) -> None:
+    from acquire.importers.kinect import imu_json
+    from devices.kinect.recording import stream_specs
+
+    src = make_k4a_mkv(tmp_path / "imu.mkv", frames=1, layout="k4arecorder",
+                       calibration=json.dumps(made_up_json()).encode())
+    (spec,) = stream_specs(open_recording(src).info, device="k", streams=["imu"])
+    payload = {"acc_time_us": 336277, "gyro_time_us": 336377,
+               "acc_mps2": [-2.888193130493164, -0.19380511343479156, -9.43713665008545],
+               "gyro_radps": [-0.0010146003914996982, 0.0, 1e-7], "temperature_c": None}
+    t_ns = 1_598_887_237_336_277_001
+    fast = imu_json(payload, t_ns)
+    assert fast is not None
+    assert fast == spec.schema.encode(payload, t_ns, "k_imu")  # byte for byte
+    assert json.loads(fast)["timestamp"] == {"sec": 1_598_887_237, "nsec": 336_277_001}
+    assert imu_json({**payload, "acc_mps2": [float("nan"), 0.0, 0.0]}, t_ns) is None

@@ -26,18 +26,25 @@ the ``kinect/import`` metadata say what was skipped and where the file broke.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import json
 import logging
+import math
 import platform
+import queue
 import socket
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from acquire import __version__
 from acquire.store import SessionWriter
+from devices.base import StreamSpec
 from devices.kinect.frames import ReadReport
 from devices.kinect.mkv import MkvRecording
 from devices.kinect.recording import STREAMS, recording_items, stream_specs
@@ -132,6 +139,71 @@ def _resolve_out(mkv: Path, out: Path) -> Path:
     return out
 
 
+_END = object()
+
+_IMU_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"acc_time_us":%d,"gyro_time_us":%d,'
+             '"acc_mps2":[%r,%r,%r],"gyro_radps":[%r,%r,%r],"temperature_c":null}')
+
+
+def imu_json(payload: dict[str, Any], log_time_ns: int) -> bytes | None:
+    """The ``touchrig.KinectImu`` JSON of one IMU payload, as the schema's encoder writes it.
+
+    Five times faster than the generic encoder, which is a third of an import's CPU at the
+    IMU's 1.6 kHz. None when a value is not finite (the generic encoder is then used).
+    """
+    acc, gyro = payload["acc_mps2"], payload["gyro_radps"]
+    values = (*acc, *gyro)
+    if payload["temperature_c"] is not None or not all(map(math.isfinite, values)):
+        return None
+    sec, nsec = divmod(log_time_ns, 1_000_000_000)
+    return (_IMU_JSON % (sec, nsec, payload["acc_time_us"], payload["gyro_time_us"],
+                         *values)).encode()
+
+
+def _encoded(rec: MkvRecording, specs: list[StreamSpec], device: str, streams: list[str],
+             log_offset_ns: int, depth: int = 32) -> Iterator[tuple[str, bytes, int, int, int]]:
+    """(stream, message bytes, log_time ns, publish_time ns, sequence) in file order.
+
+    The recording is read and its messages encoded in a thread of their own, ``depth``
+    messages ahead: reading, CRC-32, numpy and zstd release the GIL, so the reader runs while
+    the writer's thread waits on zstd. ``log_time`` is ``log_offset_ns`` + device time.
+    """
+    schemas = {s.name: s.schema for s in specs}
+    q: queue.Queue[Any] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for item in recording_items(rec, device=device, streams=streams):
+                log_ns = log_offset_ns + item.device_time_us * 1000
+                data = imu_json(item.payload, log_ns) if item.stream == "imu" else None
+                if data is None:
+                    data = schemas[item.stream].encode(item.payload, log_ns, item.frame_id)
+                q.put((item.stream, data, log_ns, item.device_time_us * 1000, item.seq))
+                if stop.is_set():
+                    return
+            q.put(_END)
+        except BaseException as err:  # handed to the writing thread, raised there
+            q.put(err)
+
+    reader = threading.Thread(target=produce, name="kinect-import-read", daemon=True)
+    reader.start()
+    try:
+        while True:
+            got = q.get()
+            if got is _END:
+                return
+            if isinstance(got, BaseException):
+                raise got
+            yield got
+    finally:
+        stop.set()
+        while reader.is_alive():  # unblock a reader waiting on a full queue
+            with contextlib.suppress(queue.Empty):
+                q.get(timeout=0.05)
+        reader.join()
+
+
 def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str = "kinect",
                      streams: tuple[str, ...] = STREAMS, compression: str = "zstd",
                      compression_level: int = 1, compression_threads: int = 2,
@@ -221,14 +293,12 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
         w.add_metadata("kinect/calibration", {
             k: json.dumps(v) for k, v in rec.calibration().summary().items()})
         ids = {s.name: w.add_stream(device, PLUGIN, s) for s in specs}
-        schemas = {s.name: s.schema for s in specs}
         write = w.write
-        for item in recording_items(rec, device=device, streams=wanted):
-            log_ns = anchor_ns + (item.device_time_us - start_us) * 1000
-            data = schemas[item.stream].encode(item.payload, log_ns, item.frame_id)
-            write(ids[item.stream], data, log_time_ns=log_ns,
-                  publish_time_ns=item.device_time_us * 1000, sequence=item.seq)
-            counts[item.stream] += 1
+        for stream, data, log_ns, publish_ns, seq in _encoded(rec, specs, device, wanted,
+                                                              anchor_ns - start_us * 1000):
+            write(ids[stream], data, log_time_ns=log_ns, publish_time_ns=publish_ns,
+                  sequence=seq)
+            counts[stream] += 1
             n += 1
         report = rec.report
         w.add_metadata("kinect/import", {**report.as_metadata(),
