@@ -7,17 +7,19 @@ For each recording it times, best of ``--best-of`` runs of ``--repeat`` passes e
 - ``reader``: :class:`devices.kinect.mkv.MkvRecording` ``frames()``: demux, the structure
   and CRC-32 check, depth and IR to uint16, IMU parsing;
 - ``import``: :func:`acquire.importers.kinect.import_recording` to a session file in a
-  temporary folder (reader, protobuf/JSON encoding, MCAP chunks), with zstd chunks (the
-  default, as sessions) and with lz4.
+  temporary folder (reader, protobuf/JSON encoding, MCAP chunks): zstd as before (level 3,
+  one thread, 4 MiB chunks), zstd as now (level 1, 2 threads, 16 MiB: the default), zstd
+  level -1, and lz4.
 
 "x real time" is the recording's length over the wall time of one pass; "per CPU s" over this
 process's CPU time, which moves less on a shared machine. Two recordings:
 
 - the fixture (``shared/fixtures/azure-kinect/recording.mkv``): 0.464 s with one capture and
   one IMU sample, so fixed costs (opening, calibration, metadata) dominate;
-- ``--seconds`` of a 30 fps recording built from the fixture's own capture (its JPEG bytes,
-  depth and IR images, varied per frame, K4A tags and calibration; no IMU track, which
-  FFmpeg cannot write): what a real NFOV unbinned + 720p MJPG recording costs per second.
+- ``--seconds`` of a 30 fps recording in k4arecorder's layout built from the fixture's own
+  capture (its JPEG bytes, depth and IR images, varied per frame, K4A tags and calibration,
+  IMU at 1.6 kHz; ``bench_kinect_read.build_real_layout``): what a real NFOV unbinned + 720p
+  MJPG recording costs per second.
 
 Run: ``python benchmarks/bench_kinect_import.py [--repeat 5] [--seconds 3]``.
 """
@@ -25,21 +27,17 @@ Run: ``python benchmarks/bench_kinect_import.py [--repeat 5] [--seconds 3]``.
 from __future__ import annotations
 
 import argparse
-import fractions
 import sys
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
 from acquire.importers.kinect import import_recording
 from devices.kinect.mkv import open_recording
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository, for tests/
 from benchmarks.bench_kinect_read import build_real_layout
-from tests.kinect_synth import give_b16g
 
 FIXTURE = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "azure-kinect" \
     / "recording.mkv"
@@ -70,48 +68,6 @@ def best_time(fn: Callable[[], object], repeat: int, best_of: int) -> tuple[floa
         wall = min(wall, (time.perf_counter() - t0) / repeat)
         cpu = min(cpu, (time.process_time() - c0) / repeat)
     return wall, cpu
-
-
-def build_30fps(src: Path, out: Path, seconds: float) -> Path:
-    """A 30 fps MJPG 720p + NFOV unbinned recording made of the fixture's capture."""
-    import av
-
-    rec = open_recording(src)
-    cap = next(rec.captures())
-    assert cap.color is not None and cap.depth is not None and cap.ir is not None
-    c = av.open(str(out), "w", format="matroska", options={"allow_raw_vfw": "1"})
-    c.metadata["K4A_START_OFFSET_NS"] = str(rec.info.start_offset_us * 1000)
-    c.metadata["K4A_DEPTH_DELAY_NS"] = "0"
-    c.metadata["K4A_WIRED_SYNC_MODE"] = "STANDALONE"
-    color = c.add_stream("mjpeg", rate=30)
-    color.width, color.height, color.pix_fmt = 1280, 720, "yuvj422p"
-    color.metadata.update({"title": "COLOR", "K4A_COLOR_MODE": "MJPG_720P"})
-    tracks = [("color", color)]
-    for name in ("DEPTH", "IR"):
-        s = c.add_stream("rawvideo", rate=30)
-        s.width, s.height, s.pix_fmt = 640, 576, "gray16be"
-        s.metadata["title"] = name
-        s.metadata[f"K4A_{name}_MODE"] = "NFOV_UNBINNED" if name == "DEPTH" else "ACTIVE"
-        tracks.append((name.lower(), s))
-    c.add_attachment("calibration.json", "application/octet-stream", rec.calibration_json)
-    rng = np.random.default_rng(0)
-    tb = fractions.Fraction(1, 1000)
-    for i in range(round(seconds * 30)):
-        t_ms = round(i * 1000 / 30)
-        noise = rng.integers(0, 3, size=cap.depth.depth_mm.shape, dtype=np.uint16)
-        payloads = {"color": cap.color.data,
-                    "depth": (cap.depth.depth_mm + noise * (cap.depth.depth_mm > 0))
-                    .astype(">u2").tobytes(),
-                    "ir": (cap.ir.ir_counts // 2 + noise).astype(">u2").tobytes()}
-        for kind, s in tracks:
-            pkt = av.Packet(payloads[kind])
-            pkt.stream = s
-            pkt.time_base = tb
-            pkt.pts = pkt.dts = t_ms
-            c.mux(pkt)
-    c.close()
-    give_b16g(out)
-    return out
 
 
 def bench(label: str, path: Path, repeat: int, best_of: int, tmp: Path) -> list[str]:
