@@ -213,8 +213,33 @@ class MkvRecording:
     def _read_info(self, container: Any) -> tuple[RecordingInfo, bytes | None]:
         path = self.path
         tags = {str(k): str(v) for k, v in container.metadata.items()}
+        tracks, attachments, cal_name = self._streams(container, tags)
+        color_format, color_resolution = self._color_config(tracks)
+        depth_mode, ir_mode = self._depth_ir_modes(tracks)
+        fps = self._fps(container, tracks)
+        duration = container.duration  # in AV_TIME_BASE (us)
+        start_offset_us = _tag_int(path, tags, "K4A_START_OFFSET_NS") // 1000
+        info = RecordingInfo(
+            path=path, file_size_bytes=path.stat().st_size, color_format=color_format,
+            color_resolution=color_resolution, depth_mode=depth_mode, ir_mode=ir_mode,
+            imu_enabled="imu" in tracks, fps=fps, frame_period_us=round(1e6 / fps),
+            start_offset_us=start_offset_us,
+            depth_delay_us=_tag_int(path, tags, "K4A_DEPTH_DELAY_NS") // 1000,
+            subordinate_delay_us=_tag_int(path, tags, "K4A_SUBORDINATE_DELAY_NS") // 1000,
+            wired_sync_mode=tags.get("K4A_WIRED_SYNC_MODE", "STANDALONE"),
+            length_us=int(duration) if duration is not None else 0,
+            serial_number=tags.get("K4A_DEVICE_SERIAL_NUMBER", ""),
+            color_firmware=tags.get("K4A_COLOR_FIRMWARE_VERSION", ""),
+            depth_firmware=tags.get("K4A_DEPTH_FIRMWARE_VERSION", ""),
+            creation_time_utc=tags.get("creation_time", ""),
+            calibration_file=cal_name, tracks=tracks, tags=tags)
+        return info, attachments.get(cal_name)
+
+    def _streams(self, container: Any, tags: Mapping[str, str]
+                 ) -> tuple[dict[str, TrackInfo], dict[str, bytes], str]:
+        """(tracks by kind, attachments by file name, calibration file name)."""
+        path = self.path
         tracks: dict[str, TrackInfo] = {}
-        attachment: bytes | None = None
         others: list[str] = []
         cal_name = tags.get("K4A_CALIBRATION_FILE", "")
         attachments: dict[str, bytes] = {}
@@ -256,9 +281,11 @@ class MkvRecording:
                 "K4A_START_OFFSET_NS), so device timestamps cannot be recovered",
                 setting="K4A_START_OFFSET_NS",
                 fix="This reader reads files written by k4arecorder or k4a_record")
-        cal_name = cal_name or "calibration.json"
-        attachment = attachments.get(cal_name)
+        return tracks, attachments, cal_name or "calibration.json"
 
+    def _color_config(self, tracks: Mapping[str, TrackInfo]) -> tuple[str | None, str | None]:
+        """(colour format, colour resolution) of the COLOR track; (None, None) without one."""
+        path = self.path
         color_format = color_resolution = None
         if "color" in tracks:
             t = tracks["color"]
@@ -280,6 +307,11 @@ class MkvRecording:
             color_format = by_codec
             color_resolution = res_tag or next(
                 (r for r, (_w, hh) in COLOR_RESOLUTIONS_PX.items() if hh == t.height_px), None)
+        return color_format, color_resolution
+
+    def _depth_ir_modes(self, tracks: Mapping[str, TrackInfo]) -> tuple[str | None, str | None]:
+        """(depth mode, IR mode); None for a track that is absent."""
+        path = self.path
         depth_mode = None
         if "depth" in tracks:
             t = tracks["depth"]
@@ -301,7 +333,11 @@ class MkvRecording:
             ir_mode = t.tags.get("K4A_IR_MODE", "ACTIVE")
             if depth_mode is None:
                 depth_mode = "PASSIVE_IR" if ir_mode == "PASSIVE" else None
+        return depth_mode, ir_mode
 
+    def _fps(self, container: Any, tracks: Mapping[str, TrackInfo]) -> float:
+        """Frame rate from the image tracks' ``DefaultDuration``, frames per second."""
+        path = self.path
         fps = 0.0
         for kind in ("color", "depth", "ir"):
             if kind in tracks:
@@ -314,23 +350,7 @@ class MkvRecording:
             raise KinectRecordingError(
                 path, "the image tracks have no frame rate (Matroska DefaultDuration)",
                 setting="DefaultDuration", fix="The file's track headers are damaged")
-        duration = container.duration  # in AV_TIME_BASE (us)
-        start_offset_us = _tag_int(path, tags, "K4A_START_OFFSET_NS") // 1000
-        info = RecordingInfo(
-            path=path, file_size_bytes=path.stat().st_size, color_format=color_format,
-            color_resolution=color_resolution, depth_mode=depth_mode, ir_mode=ir_mode,
-            imu_enabled="imu" in tracks, fps=fps, frame_period_us=round(1e6 / fps),
-            start_offset_us=start_offset_us,
-            depth_delay_us=_tag_int(path, tags, "K4A_DEPTH_DELAY_NS") // 1000,
-            subordinate_delay_us=_tag_int(path, tags, "K4A_SUBORDINATE_DELAY_NS") // 1000,
-            wired_sync_mode=tags.get("K4A_WIRED_SYNC_MODE", "STANDALONE"),
-            length_us=int(duration) if duration is not None else 0,
-            serial_number=tags.get("K4A_DEVICE_SERIAL_NUMBER", ""),
-            color_firmware=tags.get("K4A_COLOR_FIRMWARE_VERSION", ""),
-            depth_firmware=tags.get("K4A_DEPTH_FIRMWARE_VERSION", ""),
-            creation_time_utc=tags.get("creation_time", ""),
-            calibration_file=cal_name, tracks=tracks, tags=tags)
-        return info, attachment
+        return fps
 
     def _calibration_bytes(self, attachment: bytes | None,
                            override: bytes | str | Path | None) -> bytes:
