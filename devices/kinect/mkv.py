@@ -3,7 +3,10 @@
 The Matroska file written by ``k4arecorder`` / ``k4a_record`` holds (Microsoft's "Azure Kinect
 recording file format"):
 
-- a ``COLOR`` track: ``V_MJPEG`` (MJPG) or ``V_MS/VFW/FOURCC`` with ``NV12`` / ``YUY2``;
+- a ``COLOR`` track: codec ``V_MS/VFW/FOURCC`` with a 40-byte BITMAPINFOHEADER as its
+  ``CodecPrivate``, FourCC ``MJPG`` (the default), ``NV12`` or ``YUY2`` (the real fixture
+  shows it; k4arecorder does not write ``V_MJPEG``, though files remuxed by FFmpeg carry it
+  and are read too);
 - ``DEPTH`` and ``IR`` tracks: ``V_MS/VFW/FOURCC`` with FourCC ``b16g``, 16-bit big-endian
   pixels (depth in mm, IR in counts);
 - an ``IMU`` track (codec ``S_K4A/IMU``) whose blocks are little-endian
@@ -14,7 +17,10 @@ recording file format"):
   ``K4A_SUBORDINATE_DELAY_NS``, ``K4A_DEVICE_SERIAL_NUMBER``, ``K4A_*_FIRMWARE_VERSION`` and
   per track ``K4A_COLOR_MODE`` (``MJPG_720P``), ``K4A_DEPTH_MODE`` (``NFOV_UNBINNED``),
   ``K4A_IR_MODE``, ``K4A_IMU_MODE`` and ``K4A_*_TRACK`` (the track's UID);
-- the factory calibration as an attachment ``calibration.json`` (tag ``K4A_CALIBRATION_FILE``).
+- the factory calibration as an attachment ``calibration.json`` (tag ``K4A_CALIBRATION_FILE``);
+- one cluster per capture (the SDK's ``MAX_CLUSTER_LENGTH_NS`` is 32 ms), with a ``CRC-32``
+  element, the capture's images as ``SimpleBlock``\\ s and the IMU samples of its period as
+  ``BlockGroup``\\ s, then ``Cues``; ``TimecodeScale`` is 1000 ns, so block times are us.
 
 Block times are device time minus the start offset, so a frame's **device timestamp** is
 ``(block time + K4A_START_OFFSET_NS) // 1000`` in microseconds, as
@@ -22,12 +28,15 @@ Block times are device time minus the start offset, so a frame's **device timest
 device timestamps (``acc_timestamp_ns // 1000``). ``K4A_DEPTH_DELAY_NS`` is reported and used
 to group images into captures, as the SDK does; it is not added to any timestamp.
 
-PyAV demuxes the file. Alongside it, a small EBML walker checks the structure as the packets
-go by: every level-1 element and cluster child must be whole, and every element that carries
-a ``CRC-32`` child (``k4arecorder``'s clusters do) must match it. A truncated or damaged file
-is read up to what is whole; :class:`ReadReport` says where it broke. Only a file that is not
-a Matroska file, not an Azure Kinect recording, or has no calibration is refused, with a
-:class:`KinectRecordingError` naming the file, what is missing and what to do.
+PyAV reads the header (tracks, tags, attachments, duration). The frames come from the EBML
+walker of :mod:`devices.kinect.ebml` in one pass: each cluster is read once into a reused
+buffer, its ``CRC-32`` checked on that buffer, its blocks sliced out of it; every level-1
+element and cluster child must be whole. Colour is copied out as bytes, depth and IR are
+byte-swapped once (``b16g`` is big-endian) into pooled images, IMU records are unpacked. A
+truncated or damaged file is read up to what is whole; :class:`ReadReport` says where it
+broke. Only a file that is not a Matroska file, not an Azure Kinect recording, or has no
+calibration is refused, with a :class:`KinectRecordingError` naming the file, what is missing
+and what to do.
 """
 
 from __future__ import annotations
