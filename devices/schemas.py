@@ -218,18 +218,43 @@ def raw_image(encoding: str | None = None) -> ProtobufSchema:
         enc = encoding or _RAW_ENCODINGS.get((arr.dtype, channels))
         if enc is None:
             raise TypeError(f"no RawImage encoding for dtype {arr.dtype} x {channels} channels")
-        msg = RawImage(
+        msg = RawImage(  # the pixels are appended by _RawImageSchema.encode
             frame_id=frame_id,
             width=arr.shape[1],
             height=arr.shape[0],
             encoding=enc,
-            step=arr.strides[0],
-            data=arr.tobytes(),
+            step=arr.shape[1] * channels * arr.dtype.itemsize,
         )
         msg.timestamp.FromNanoseconds(ts)
         return msg
 
-    return _protobuf(RawImage, build)
+    base = _protobuf(RawImage, build)
+    return _RawImageSchema(name=base.name, encoding=base.encoding,
+                           message_encoding=base.message_encoding, data=base.data, build=build)
+
+
+@dataclass(frozen=True)
+class _RawImageSchema(ProtobufSchema):
+    """``foxglove.RawImage`` whose pixels are copied once, straight into the message bytes.
+
+    The header fields are serialised by protobuf; ``data`` (field 6, length-delimited) is
+    appended after them, which protobuf parsers accept in any order. Building the message
+    with ``data=arr.tobytes()`` copied each image three times.
+    """
+
+    def encode(self, payload: Any, timestamp_ns: int, frame_id: str = "") -> bytes:
+        if isinstance(payload, Encoded):
+            return payload.data
+        arr = np.ascontiguousarray(payload)
+        head = self.build(arr, timestamp_ns, frame_id).SerializeToString()
+        n = arr.nbytes
+        size = bytearray()
+        while True:  # varint of the data's length
+            byte, n = n & 0x7F, n >> 7
+            size.append(byte | (0x80 if n else 0))
+            if not n:
+                break
+        return b"".join((head, b"\x32", size, arr.data.cast("B")))
 
 
 def compressed_image(fmt: str = "jpeg") -> ProtobufSchema:

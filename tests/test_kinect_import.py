@@ -335,3 +335,22 @@ def test_the_fast_imu_json_is_the_schemas_own_encoding(tmp_path: Path) -> None:
     assert fast == spec.schema.encode(payload, t_ns, "k_imu")  # byte for byte
     assert json.loads(fast)["timestamp"] == {"sec": 1_598_887_237, "nsec": 336_277_001}
     assert imu_json({**payload, "acc_mps2": [float("nan"), 0.0, 0.0]}, t_ns) is None
+
+
+@pytest.mark.parametrize("shape", [(576, 640), (4, 3, 3), (1, 200)])
+def test_raw_images_framed_directly_parse_as_the_protobuf_message(shape: tuple[int, ...]) -> None:
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+
+    from devices.schemas import raw_image
+
+    dtype = np.uint16 if len(shape) == 2 else np.uint8
+    arr = (np.arange(np.prod(shape)) % 251).astype(dtype).reshape(shape)
+    got = RawImage.FromString(raw_image().encode(arr, 1_500_000_000_123, "cam_depth"))
+    want = RawImage(frame_id="cam_depth", width=shape[1], height=shape[0],
+                    encoding="16UC1" if dtype == np.uint16 else
+                    ("rgb8" if len(shape) == 3 else "mono8"),
+                    step=shape[1] * (shape[2] if len(shape) == 3 else 1) * arr.itemsize,
+                    data=arr.tobytes())
+    want.timestamp.FromNanoseconds(1_500_000_000_123)
+    assert got == want
+    assert np.array_equal(np.frombuffer(got.data, dtype).reshape(shape), arr)
