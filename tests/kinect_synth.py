@@ -129,6 +129,90 @@ def imu_samples(start_offset_ns: int, length_us: int, rate_hz: float) -> Iterato
                              acc_ns + 100_000, 0.0, 0.02 * math.sin(math.pi * s), 0.0)
 
 
+_UIDS = {"COLOR": 0x0324_4080_9F71_DFD2, "DEPTH": 0x0651_47E6_D36F_4632,
+         "IR": 0x01D6_C177_4687_99B5, "IMU": 0x051C_EFC4_7826_651A}
+_ATTACHMENT_UID = 0x0F9B_CA6A_FC51_2439
+
+
+def _tracks(color_format: str | None, color_size_px: tuple[int, int],
+            depth_size_px: tuple[int, int], fps: float, imu: bool) -> tuple[bytes, dict[str, int]]:
+    """(the Tracks element's payload, track name -> number)."""
+    numbers: dict[str, int] = {}
+    entries = []
+    cw, ch = color_size_px
+    dw, dh = depth_size_px
+    if color_format is not None:
+        numbers["COLOR"] = 1
+        bits, size = {"MJPG": (24, cw * ch * 3), "NV12": (12, cw * ch * 3 // 2),
+                      "YUY2": (16, cw * ch * 2)}[color_format]
+        entries.append(("COLOR", _bitmapinfoheader(cw, ch, bits, color_format.encode(), size),
+                        cw, ch))
+    for name in ("DEPTH", "IR"):
+        numbers[name] = len(numbers) + 1
+        entries.append((name, _bitmapinfoheader(dw, dh, 16, b"b16g", dw * dh * 2), dw, dh))
+    default_duration = _u(0x23E383, round(1e9 / fps))
+    tracks = b""
+    for name, bmp, w, h in entries:
+        tracks += _el(0xAE, _u(0xD7, numbers[name]) + _u(0x73C5, _UIDS[name]) + _u(0x83, 1)
+                      + _s(0x86, "V_MS/VFW/FOURCC") + _s(0x536E, name) + _el(0x63A2, bmp)
+                      + default_duration + _el(0xE0, _u(0xB0, w) + _u(0xBA, h)))
+    if imu:
+        numbers["IMU"] = len(numbers) + 1
+        tracks += _el(0xAE, _u(0xD7, numbers["IMU"]) + _u(0x73C5, _UIDS["IMU"])
+                      + _u(0x83, 0x11) + _s(0x86, "S_K4A/IMU") + _s(0x536E, "IMU"))
+    return tracks, numbers
+
+
+def _tag(key: str, value: str, track: str | None = None, attachment: int = 0) -> bytes:
+    targets = b""
+    if track is not None:
+        targets = _s(0x63CA, "TRACK") + _u(0x63C5, _UIDS[track])
+    elif attachment:
+        targets = _s(0x63CA, "ATTACHMENT") + _u(0x63C6, attachment)
+    return _el(0x7373, _el(0x63C0, targets) + _el(0x67C8, _s(0x45A3, key) + _s(0x4487, value)))
+
+
+def _k4a_tags(numbers: dict[str, int], modes: dict[str, str], *, start_offset_ns: int,
+              depth_delay_ns: int, calibration: bool) -> bytes:
+    tags = b""
+    for name in numbers:
+        tags += _tag(f"K4A_{name}_TRACK", str(_UIDS[name]), name)
+        tags += _tag(f"K4A_{name}_MODE", modes[name], name)
+    tags += (_tag("K4A_DEPTH_DELAY_NS", str(depth_delay_ns))
+             + _tag("K4A_WIRED_SYNC_MODE", "STANDALONE")
+             + _tag("K4A_DEVICE_SERIAL_NUMBER", "000000000000")
+             + _tag("K4A_START_OFFSET_NS", str(start_offset_ns)))
+    if calibration:
+        tags += _tag("K4A_CALIBRATION_FILE", "calibration.json", attachment=_ATTACHMENT_UID)
+    return tags
+
+
+def _cluster(t_us: int, cap: SynthCapture, numbers: dict[str, int], delay_us: int,
+             imu: list[tuple[int, bytes]]) -> bytes:
+    """One capture's cluster: CRC-32, Timecode, its blocks and ``imu`` in time order."""
+    blocks: list[tuple[int, bytes]] = []
+    for t_imu, rec in imu:
+        rel = max(-_MAX_REL_US, min(_MAX_REL_US, t_imu - t_us))
+        blocks.append((t_imu, _el(0xA0, _el(0xA1, _size(numbers["IMU"])
+                                            + struct.pack(">hB", rel, 0) + rec)
+                                  + _u(0x9B, 1))))
+    payloads = [("COLOR", 0, cap.color)] if cap.color is not None else []
+    for name, img in (("DEPTH", cap.depth_mm), ("IR", cap.ir_counts)):
+        if img is not None:
+            payloads.append((name, delay_us, img.astype(">u2").tobytes()))
+    for name, delay, data in payloads:
+        blocks.append((t_us + delay, _el(0xA3, _size(numbers[name])
+                                         + struct.pack(">hB", delay, 0x80) + data)))
+    blocks.sort(key=lambda b: b[0])
+    return _crc_el(0x1F43B675, _u(0xE7, t_us) + b"".join(b for _t, b in blocks))
+
+
+def _seekhead(positions: dict[int, int]) -> bytes:  # fixed size: 8-byte positions
+    return _el(0x114D9B74, b"".join(
+        _el(0x4DBB, _el(0x53AB, _id(eid)) + _el(0x53AC, pos.to_bytes(8, "big")))
+        for eid, pos in positions.items()))
+
+
 def write_k4arecorder_mkv(path: Path, captures: Iterable[SynthCapture], *, fps: float = 30.0,
                           color_format: str | None = "MJPG",
                           color_size_px: tuple[int, int] = (1280, 720),
@@ -140,63 +224,21 @@ def write_k4arecorder_mkv(path: Path, captures: Iterable[SynthCapture], *, fps: 
     """Write ``captures`` as ``k4arecorder`` lays a recording out (see the module docstring).
 
     Capture ``i`` is at track time ``round(i * 1e6 / fps)`` us (device time: plus
-    ``start_offset_ns``); depth and IR ``depth_delay_ns`` later. ``imu_rate_hz`` 0 writes no
-    IMU track. ``date_utc_ns`` is the ``DateUTC`` (ns since 2001-01-01, Matroska's epoch).
+    ``start_offset_ns``); depth and IR ``depth_delay_ns`` later. Its cluster holds the IMU
+    samples from half a frame period before it to half a period after. ``imu_rate_hz`` 0
+    writes no IMU track. ``date_utc_ns`` is the ``DateUTC`` (ns since 2001-01-01, Matroska's
+    epoch).
     """
     caps = list(captures)
     period_us = 1e6 / fps
     times_us = [round(i * period_us) for i in range(len(caps))]
     length_us = times_us[-1] + round(period_us) if caps else 0
-    delay_us = depth_delay_ns // 1000
-    uids = {"COLOR": 0x0324_4080_9F71_DFD2, "DEPTH": 0x0651_47E6_D36F_4632,
-            "IR": 0x01D6_C177_4687_99B5, "IMU": 0x051C_EFC4_7826_651A}
-    numbers: dict[str, int] = {}
-    entries = []
-    default_duration = _u(0x23E383, round(1e9 / fps))
-    cw, ch = color_size_px
-    dw, dh = depth_size_px
-    if color_format is not None:
-        numbers["COLOR"] = len(numbers) + 1
-        bits, size = {"MJPG": (24, cw * ch * 3), "NV12": (12, cw * ch * 3 // 2),
-                      "YUY2": (16, cw * ch * 2)}[color_format]
-        bmp = _bitmapinfoheader(cw, ch, bits, color_format.encode(), size)
-        entries.append(("COLOR", bmp, cw, ch))
-    for name in ("DEPTH", "IR"):
-        numbers[name] = len(numbers) + 1
-        entries.append((name, _bitmapinfoheader(dw, dh, 16, b"b16g", dw * dh * 2), dw, dh))
-    tracks = b""
-    for name, bmp, w, h in entries:
-        tracks += _el(0xAE, _u(0xD7, numbers[name]) + _u(0x73C5, uids[name]) + _u(0x83, 1)
-                      + _s(0x86, "V_MS/VFW/FOURCC") + _s(0x536E, name) + _el(0x63A2, bmp)
-                      + default_duration + _el(0xE0, _u(0xB0, w) + _u(0xBA, h)))
-    if imu_rate_hz > 0:
-        numbers["IMU"] = len(numbers) + 1
-        tracks += _el(0xAE, _u(0xD7, numbers["IMU"]) + _u(0x73C5, uids["IMU"]) + _u(0x83, 0x11)
-                      + _s(0x86, "S_K4A/IMU") + _s(0x536E, "IMU"))
-
-    def tag(key: str, value: str, track: str | None = None, attachment: int = 0) -> bytes:
-        targets = b""
-        if track is not None:
-            targets = _s(0x63CA, "TRACK") + _u(0x63C5, uids[track])
-        elif attachment:
-            targets = _s(0x63CA, "ATTACHMENT") + _u(0x63C6, attachment)
-        return _el(0x7373, _el(0x63C0, targets)
-                   + _el(0x67C8, _s(0x45A3, key) + _s(0x4487, value)))
-
-    attachment_uid = 0x0F9B_CA6A_FC51_2439
-    tags = b""
-    if k4a_tags:
-        modes = {"COLOR": f"{color_format}_{ch}P", "DEPTH": depth_mode, "IR": "ACTIVE",
-                 "IMU": "ON"}
-        for name in numbers:
-            tags += tag(f"K4A_{name}_TRACK", str(uids[name]), name)
-            tags += tag(f"K4A_{name}_MODE", modes[name], name)
-        tags += (tag("K4A_DEPTH_DELAY_NS", str(depth_delay_ns))
-                 + tag("K4A_WIRED_SYNC_MODE", "STANDALONE")
-                 + tag("K4A_DEVICE_SERIAL_NUMBER", "000000000000")
-                 + tag("K4A_START_OFFSET_NS", str(start_offset_ns)))
-        if calibration is not None:
-            tags += tag("K4A_CALIBRATION_FILE", "calibration.json", attachment=attachment_uid)
+    tracks, numbers = _tracks(color_format, color_size_px, depth_size_px, fps, imu_rate_hz > 0)
+    modes = {"COLOR": f"{color_format}_{color_size_px[1]}P", "DEPTH": depth_mode,
+             "IR": "ACTIVE", "IMU": "ON"}
+    tags = _k4a_tags(numbers, modes, start_offset_ns=start_offset_ns,
+                     depth_delay_ns=depth_delay_ns,
+                     calibration=calibration is not None) if k4a_tags else b""
     info = (_u(0x2AD7B1, 1000) + _s(0x4D80, "libmatroska-1.4.9") + _s(0x5741, "k4arecord-1.4.1")
             + _el(0x4461, date_utc_ns.to_bytes(8, "big", signed=True))
             + _s(0x7BA9, "Azure Kinect") + _el(0x4489, struct.pack(">d", float(length_us))))
@@ -204,61 +246,34 @@ def write_k4arecorder_mkv(path: Path, captures: Iterable[SynthCapture], *, fps: 
     if calibration is not None:
         head.append((0x1941A469, _el(0x1941A469, _el(0x61A7, (
             _s(0x466E, "calibration.json") + _s(0x4660, "application/octet-stream")
-            + _el(0x465C, calibration) + _u(0x46AE, attachment_uid))))))
+            + _el(0x465C, calibration) + _u(0x46AE, _ATTACHMENT_UID))))))
     if tags:
         head.append((0x1254C367, _crc_el(0x1254C367, tags)))
-
-    def seekhead(positions: dict[int, int]) -> bytes:  # fixed size: 8-byte positions
-        return _el(0x114D9B74, b"".join(
-            _el(0x4DBB, _el(0x53AB, _id(eid)) + _el(0x53AC, pos.to_bytes(8, "big")))
-            for eid, pos in positions.items()))
-
-    ids = [eid for eid, _ in head] + [0x1C53BB6B]
-    seek_len = len(seekhead(dict.fromkeys(ids, 0)))
+    seek_len = len(_seekhead(dict.fromkeys([eid for eid, _ in head] + [0x1C53BB6B], 0)))
     positions = {}
     at = seek_len
     for eid, blob in head:
         positions[eid] = at
         at += len(blob)
     imu = list(imu_samples(start_offset_ns, length_us, imu_rate_hz)) if imu_rate_hz > 0 else []
-    imu_i = 0
-    cues = b""
     ebml = _el(0x1A45DFA3, _u(0x4286, 1) + _u(0x42F7, 1) + _u(0x42F2, 4) + _u(0x42F3, 8)
                + _s(0x4282, "matroska") + _u(0x4287, 2) + _u(0x4285, 2))
+    cues = b""
     with open(path, "wb") as f:
         f.write(ebml + _id(0x18538067) + _size(0, 8))
         seg_start = f.tell()
-        f.write(b"\0" * seek_len)
-        for _eid, blob in head:
-            f.write(blob)
+        f.write(b"\0" * seek_len + b"".join(blob for _eid, blob in head))
         for i, cap in enumerate(caps):
-            t = times_us[i]
-            half = round(period_us / 2)
-            body = [_u(0xE7, t)]
-            blocks: list[tuple[int, bytes]] = []
-            while imu_i < len(imu) and imu[imu_i][0] < t + half:
-                t_imu, rec = imu[imu_i]
-                rel = max(-_MAX_REL_US, min(_MAX_REL_US, t_imu - t))
-                blocks.append((t_imu, _el(0xA0, _el(0xA1, _size(numbers["IMU"])
-                                                    + struct.pack(">hB", rel, 0) + rec)
-                                          + _u(0x9B, 1))))
-                imu_i += 1
-            payloads = [("COLOR", 0, cap.color)] if cap.color is not None else []
-            for name, img in (("DEPTH", cap.depth_mm), ("IR", cap.ir_counts)):
-                if img is not None:
-                    payloads.append((name, delay_us, img.astype(">u2").tobytes()))
-            for name, delay, data in payloads:
-                blocks.append((t + delay, _el(0xA3, _size(numbers[name])
-                                              + struct.pack(">hB", delay, 0x80) + data)))
-            blocks.sort(key=lambda b: b[0])
-            body.extend(b for _t, b in blocks)
-            cues += _el(0xBB, _u(0xB3, t) + _el(0xB7, _u(0xF7, 1)
-                                                + _u(0xF1, f.tell() - seg_start)))
-            f.write(_crc_el(0x1F43B675, b"".join(body)))
+            end_us = times_us[i] + round(period_us / 2)
+            mine = [s for s in imu if s[0] < end_us]
+            imu = imu[len(mine):]
+            cues += _el(0xBB, _u(0xB3, times_us[i]) + _el(0xB7, _u(0xF7, 1)
+                                                           + _u(0xF1, f.tell() - seg_start)))
+            f.write(_cluster(times_us[i], cap, numbers, depth_delay_ns // 1000, mine))
         positions[0x1C53BB6B] = f.tell() - seg_start
         f.write(_el(0x1C53BB6B, cues))
         end = f.tell()
         f.seek(seg_start - 8)
         f.write(_size(end - seg_start, 8))
-        f.write(seekhead(positions))
+        f.write(_seekhead(positions))
     return path
