@@ -427,7 +427,7 @@ class Walker:
         self.clusters += 1
         data = self._read_buffer(data_start, end - data_start)
         self.pos = end
-        found: list[tuple[int, int, int, int]] = []  # (block pos in data, end, group, _)
+        found: list[tuple[int, int]] = []  # (start, end) of each block's bytes in data
         timecode, bad, what = self._children_of_cluster(data, data_start, found)
         time_us = self._time_us(timecode) if timecode is not None else None
         whole = self._check_crc(pos, "Cluster", data, time_us)
@@ -436,12 +436,13 @@ class Walker:
                                     f"the Cluster at byte {pos}: {what}", time_us))
         if timecode is None:
             timecode = 0
-        for start, stop, _cid, _ in found:
+        damaged = not whole
+        for start, stop in found:
             yield from self._frames_of_block(data, start, stop, data_start, timecode,
-                                             damaged=not whole)
+                                             damaged=damaged)
 
     def _children_of_cluster(self, data: memoryview, base: int,
-                             found: list[tuple[int, int, int, int]]
+                             found: list[tuple[int, int]]
                              ) -> tuple[int | None, int | None, str]:
         """(cluster timecode, offset of the first bad child or None, why) of a whole cluster.
 
@@ -462,11 +463,11 @@ class Walker:
             if stop > n:
                 return timecode, base + p, f"element at byte {base + p} runs past its Cluster"
             if cid == _SIMPLE_BLOCK:
-                found.append((p + chl, stop, cid, 0))
+                found.append((p + chl, stop))
             elif cid == _BLOCK_GROUP:
                 block = self._block_in_group(data, p + chl, stop)
                 if block is not None:
-                    found.append((block[0], block[1], cid, 0))
+                    found.append(block)
             elif cid == _CLUSTER_TIMECODE:
                 if csize > 8:
                     return timecode, base + p, f"a Timecode of {csize} bytes (at most 8)"
@@ -490,7 +491,7 @@ class Walker:
         return None
 
     def _frames_of_block(self, data: memoryview, start: int, stop: int, base: int,
-                         timecode: int, *, damaged: bool) -> Iterator[Block]:
+                         timecode: int, *, damaged: bool) -> list[Block]:
         """The frames of the block at ``data[start:stop]`` (``base``: data's file offset)."""
         try:
             first = data[start] if start < stop else 0
@@ -503,16 +504,17 @@ class Walker:
             lacing = (flags >> 1) & 3
             t_ns = (timecode + rel) * self.timecode_scale_ns
             if not lacing:
-                yield Block(track, t_ns, base + start, data[p:stop], damaged)
-                return
+                return [Block(track, t_ns, base + start, data[p:stop], damaged)]
             sizes, p = _lace_sizes(data, p, stop, lacing)
         except EbmlError as err:
             self._add_damage(Damage(base + start, base + stop, f"damaged block at byte "
                                     f"{base + start}: {err}"))
-            return
+            return []
+        out = []
         for size in sizes:
-            yield Block(track, t_ns, base + start, data[p:p + size], damaged)
+            out.append(Block(track, t_ns, base + start, data[p:p + size], damaged))
             p += size
+        return out
 
     def _block_label(self, head: bytes, timecode: int | None) -> str:
         """``DEPTH block (track time 463945 us)`` from a block's first bytes, best effort."""

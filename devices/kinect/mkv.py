@@ -44,6 +44,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import struct
 import sys
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
@@ -55,6 +56,7 @@ from devices.kinect.ebml import Block, Walker
 from devices.kinect.frames import (
     COLOR_RESOLUTIONS_PX,
     DEPTH_MODES_PX,
+    IMU_RECORD,
     TRACK_NAMES,
     Capture,
     ColorFrame,
@@ -76,6 +78,9 @@ log = logging.getLogger(__name__)
 
 __all__ = ["MkvRecording", "open_recording"]
 
+_IMU_SIZE = IMU_RECORD.itemsize
+_IMU_UNPACK = struct.Struct("<Q3fQ3f").unpack
+_NAN = float("nan")
 _JPEG_SOI = b"\xff\xd8"
 _JPEG_EOI = b"\xff\xd9"
 
@@ -127,6 +132,22 @@ def _numbered(tracks: Mapping[str, TrackInfo], walker: Walker) -> dict[str, Trac
             number = entries[t.stream_index].number
         out[kind] = dataclasses.replace(t, track_number=number or 0)
     return out
+
+
+def _end_pass(walker: Walker, report: ReadReport, *, completed: bool) -> None:
+    """Close a pass: walk the rest of the file when it ran to the end, fill in the report."""
+    if completed:
+        try:
+            walker.finish()
+        except OSError as err:
+            report.problems.append(f"checking the file failed: {err}")
+        report.finished = True
+    walker.close()
+    report.damage = list(walker.damage)
+    report.truncated_at_byte = walker.truncated_at
+    report.problems[:0] = [d.what for d in walker.damage]
+    if completed:
+        (log.info if report.complete else log.warning)("%s", report.summary())
 
 
 class _ImagePool:
@@ -203,6 +224,8 @@ class MkvRecording:
                                 f"of the {declared} its Segment declares") from err
             raise
         self._calibration: KinectCalibration | None = None
+        self._pools: dict[str, _ImagePool] = {}
+        self._scratch_buf: np.ndarray | None = None
         self.report = ReadReport(self.path)
 
     # -- opening --------------------------------------------------------------------------------
@@ -435,6 +458,9 @@ class MkvRecording:
         self.report = report
         by_number = {t.track_number: k for k, t in self.info.tracks.items()
                      if k in wanted and t.track_number}
+        if not self._pools:
+            self._pools = {k: _ImagePool((t.height_px, t.width_px))
+                           for k, t in self.info.tracks.items() if k in ("depth", "ir")}
         walker = Walker(self.path, verify_crc=self.verify_crc)
         completed = False
         try:
@@ -457,26 +483,7 @@ class MkvRecording:
                                    f"({type(err).__name__}: {err})")
             completed = True
         finally:
-            if completed:
-                try:
-                    walker.finish()
-                except OSError as err:
-                    report.problems.append(f"checking the file failed: {err}")
-                report.finished = True
-            walker.close()
-            report.damage = list(walker.damage)
-            report.truncated_at_byte = walker.truncated_at
-            report.problems[:0] = [d.what for d in walker.damage]
-            if completed:
-                (log.info if report.complete else log.warning)("%s", report.summary())
-
-    def _pool(self, kind: str) -> _ImagePool:
-        pools: dict[str, _ImagePool] = self.__dict__.setdefault("_pools", {})
-        pool = pools.get(kind)
-        if pool is None:
-            t = self.info.tracks[kind]
-            pool = pools[kind] = _ImagePool((t.height_px, t.width_px))
-        return pool
+            _end_pass(walker, report, completed=completed)
 
     def _frame_of(self, kind: str, block: Block, report: ReadReport
                   ) -> Frame | list[ImuSample] | None:
@@ -486,6 +493,13 @@ class MkvRecording:
         data = block.data
         pos = block.pos
         if kind == "imu":
+            if len(data) == _IMU_SIZE:  # k4arecorder: one sample per block
+                acc_ns, ax, ay, az, gyro_ns, gx, gy, gz = _IMU_UNPACK(data)
+                report.counts["imu"] += 1
+                if track_us > (report.last_track_time_us or 0):
+                    report.last_track_time_us = track_us
+                return ImuSample(acc_ns // 1000, gyro_ns // 1000, (ax, ay, az), (gx, gy, gz),
+                                 _NAN, track_us, pos)
             try:
                 samples = parse_imu_block(data, track_time_us=track_us, byte_offset=pos)
             except ValueError as err:
@@ -501,7 +515,7 @@ class MkvRecording:
                 return self._skip(report, kind, (
                     f"{TRACK_NAMES[kind]} block at byte {pos} (track time {track_us} us) has "
                     f"{len(data)} bytes, not {t.width_px}x{t.height_px}x2 = {expected}"))
-            img = self._pool(kind).take()  # b16g is big-endian: one conversion, no view
+            img = self._pools[kind].take()  # b16g is big-endian: one conversion, no view
             src = np.frombuffer(data, np.uint8)
             if src.ctypes.data & 1:  # an odd address: numpy's byte swap is 4x slower there
                 scratch = self._scratch(len(data))
@@ -534,9 +548,9 @@ class MkvRecording:
         return frame
 
     def _scratch(self, n: int) -> np.ndarray:
-        buf: np.ndarray | None = self.__dict__.get("_scratch_buf")
+        buf = self._scratch_buf
         if buf is None or len(buf) < n:
-            buf = self.__dict__["_scratch_buf"] = np.empty(n, np.uint8)
+            buf = self._scratch_buf = np.empty(n, np.uint8)
         return buf[:n]
 
     @staticmethod
