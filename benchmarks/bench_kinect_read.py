@@ -83,15 +83,17 @@ def one(kind: str, path: Path, repeat: int) -> None:
     """Child process: time ``kind`` on ``path``; print JSON."""
     fn = {"floor": lambda: demux_only(path), "crc": lambda: reader_pass(path, True),
           "nocrc": lambda: reader_pass(path, False)}[kind]
-    best, faults, digest = float("inf"), 0, ""
+    best, faults, digest, cpu = float("inf"), 0, "", float("inf")
     for _ in range(repeat):
         f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         digest = fn()
         t = time.perf_counter() - t0
+        cpu = min(cpu, time.process_time() - c0)
         if t < best:
             best, faults = t, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
-    print(json.dumps({"seconds": best, "minflt": faults, "digest": digest}))
+    print(json.dumps({"seconds": best, "cpu_seconds": cpu, "minflt": faults,
+                      "digest": digest}))
 
 
 def measure(python: str, script: Path, args: list[str]) -> dict[str, object] | None:
@@ -139,22 +141,26 @@ def table(label: str, path: Path, repeat: int, sdk_python: Path | None) -> list[
     floor = res["floor"]
     assert floor is not None
     floor_s = float(floor["seconds"])  # type: ignore[arg-type]
+    floor_c = float(floor["cpu_seconds"])  # type: ignore[arg-type]
     for name, r in (("PyAV demux (floor)", floor), ("reader, CRC-32 checked", res["crc"]),
                     ("reader, verify_crc=False", res["nocrc"]), ("SDK playback", sdk)):
         if r is None:
             why = ("absent: no --sdk-python (pip install pyk4a-bundle 'numpy<2' in a venv)"
                    if name == "SDK playback" else "failed")
-            rows.append(f"| {label} | {name} | {why} | | | |")
+            rows.append(f"| {label} | {name} | {why} | | | | | | |")
             continue
         t = float(r["seconds"])  # type: ignore[arg-type]
-        vs_sdk = (f"{t / float(sdk['seconds']):.2f}" if sdk is not None  # type: ignore[arg-type]
-                  else "-")
-        rows.append(f"| {label} | {name} | {t * 1000:.1f} | {r['minflt']} | {t / floor_s:.2f} "
-                    f"| {vs_sdk} |")
+        c = float(r["cpu_seconds"])  # type: ignore[arg-type]
+        vs_sdk = vs_sdk_c = "-"
+        if sdk is not None:
+            vs_sdk = f"{t / float(sdk['seconds']):.2f}"  # type: ignore[arg-type]
+            vs_sdk_c = f"{c / float(sdk['cpu_seconds']):.2f}"  # type: ignore[arg-type]
+        rows.append(f"| {label} | {name} | {t * 1000:.1f} | {c * 1000:.1f} | {r['minflt']} "
+                    f"| {t / floor_s:.2f} | {vs_sdk} | {c / floor_c:.2f} | {vs_sdk_c} |")
     if sdk is not None and res["crc"] is not None:
         same = sdk["digest"] == res["crc"]["digest"]
         rows.append(f"| {label} | first capture equal to the SDK's (depth, IR, colour, times) "
-                    f"| {'yes' if same else 'NO'} | | | |")
+                    f"| {'yes' if same else 'NO'} | | | | | | |")
     return rows
 
 
@@ -177,9 +183,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         print(f"Azure Kinect MKV reading, best of {args.repeat} passes, each kind in a fresh "
               "process")
-        print("| recording | run | ms per pass | minor page faults | time vs floor | "
-              "time vs SDK |")
-        print("|---|---|---:|---:|---:|---:|")
+        print("| recording | run | ms per pass | CPU ms per pass | minor page faults | "
+              "time vs floor | time vs SDK | CPU vs floor | CPU vs SDK |")
+        print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
         for row in table("fixture (1 capture)", args.mkv, args.repeat, sdk_python):
             print(row, flush=True)
         if args.seconds > 0:

@@ -2,8 +2,8 @@
 
 Runs in its own virtual environment (pyk4a-bundle needs numpy<2), so it imports nothing of
 touchrig. Usage: ``SDK_PYTHON sdk_playback.py RECORDING.mkv REPEAT``; prints one JSON line:
-the best wall time of a pass in seconds, minor page faults of that pass, captures, IMU samples
-and a digest of the first capture's depth, IR and colour bytes and device timestamps.
+the best wall and CPU times of a pass in seconds, minor page faults of that pass, captures,
+IMU samples and a digest of the first capture's depth, IR and colour bytes and device timestamps.
 """
 
 import hashlib
@@ -49,18 +49,19 @@ def one_pass(path: str) -> tuple[int, int, str]:
 
 def main() -> None:
     path, repeat = sys.argv[1], int(sys.argv[2])
-    best, faults = float("inf"), 0
+    best, faults, cpu = float("inf"), 0, float("inf")
     n = imu = 0
     digest = ""
     for _ in range(repeat):
         f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         n, imu, digest = one_pass(path)
         t = time.perf_counter() - t0
+        cpu = min(cpu, time.process_time() - c0)
         if t < best:
             best, faults = t, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
-    print(json.dumps({"seconds": best, "minflt": faults, "captures": n, "imu": imu,
-                      "digest": digest}))
+    print(json.dumps({"seconds": best, "cpu_seconds": cpu, "minflt": faults, "captures": n,
+                      "imu": imu, "digest": digest}))
 
 
 if __name__ == "__main__":
