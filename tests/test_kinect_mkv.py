@@ -566,3 +566,20 @@ def test_the_imu_track_of_the_k4arecorder_layout(tmp_path: Path) -> None:
     assert [s.acc_time_us for s in imu[:3]] == [1_000_000, 1_000_625, 1_001_250]
     assert all(s.gyro_time_us == s.acc_time_us + 100 for s in imu)
     assert imu[0].acc_mps2 == pytest.approx((0.0, 0.0, -9.81), abs=1e-6)
+
+
+def test_a_file_cut_while_it_is_read_is_reported_not_a_crash(tmp_path: Path) -> None:
+    p = make_k4a_mkv(tmp_path / "cut.mkv", frames=6, layout="k4arecorder",
+                     calibration=json.dumps(made_up_json()).encode())
+    r = open_recording(p)
+    it = r.frames(["depth"])
+    first = next(it)
+    assert isinstance(first, DepthFrame) and int(first.depth_mm[0, 0]) == 1000
+    size = p.stat().st_size
+    with open(p, "r+b") as f:  # another process cuts the file in half
+        f.truncate(size // 2)
+    rest = [f for f in it if isinstance(f, DepthFrame)]
+    assert 0 < len(rest) < 5  # what was whole before the cut, nothing after
+    assert [int(f.depth_mm[0, 0]) for f in rest] == list(range(1001, 1001 + len(rest)))
+    assert r.report.finished and not r.report.complete
+    assert r.report.broken_at_byte is not None and r.report.broken_at_byte <= size // 2

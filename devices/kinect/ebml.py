@@ -1,13 +1,15 @@
 """A small EBML (Matroska) walker: the recording's blocks, its structure and CRC-32 checked.
 
-:meth:`Walker.blocks` reads the file once, level-1 element by level-1 element. A cluster is read
-whole into one buffer (reused from cluster to cluster), its ``CRC-32`` child checked on that
-buffer, and its blocks (``SimpleBlock`` and ``BlockGroup``/``Block``, with or without lacing)
-handed out as memoryviews of it: no byte of a cluster is read twice. Every level-1 element and
-cluster child must be whole, and every element that carries a ``CRC-32`` child
-(``k4arecorder``'s clusters and tags do) must match it. What is not whole is recorded as
-:class:`devices.kinect.frames.Damage`; the walker never raises on damage, only on a file that
-is not Matroska at all.
+:meth:`Walker.blocks` reads the file once, level-1 element by level-1 element. A cluster is a
+view of the file's memory mapping (or, where the file cannot be mapped, read whole into one
+buffer reused from cluster to cluster), its ``CRC-32`` child checked on it, and its blocks
+(``SimpleBlock`` and ``BlockGroup``/``Block``, with or without lacing) handed out as
+memoryviews of it: no byte of a cluster is copied or read twice. Before a mapped cluster is
+used the file's size is checked, so a file cut while it is read is reported as truncated
+rather than faulting. Every level-1 element and cluster child must be whole, and every
+element that carries a ``CRC-32`` child (``k4arecorder``'s clusters and tags do) must match
+it. What is not whole is recorded as :class:`devices.kinect.frames.Damage`; the walker never
+raises on damage, only on a file that is not Matroska at all.
 
 The CRC-32 is ISA-L's (``isal``, about 12 GB/s) when installed, zlib's (about 2 GB/s) otherwise:
 the same IEEE 802.3 checksum Matroska specifies.
@@ -16,8 +18,11 @@ the same IEEE 802.3 checksum Matroska specifies.
 from __future__ import annotations
 
 import bisect
+import contextlib
 import io
 import logging
+import mmap
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -194,7 +199,7 @@ class Walker:
         The file does not start with an EBML header of a Matroska document and a Segment.
     """
 
-    def __init__(self, path: Path, *, verify_crc: bool = True) -> None:
+    def __init__(self, path: Path, *, verify_crc: bool = True, use_mmap: bool = True) -> None:
         self.path = path
         self.verify_crc = verify_crc
         self.file_size = path.stat().st_size
@@ -207,11 +212,26 @@ class Walker:
         self.clusters = 0
         self.crc_checked = 0
         self._buf = bytearray(0)
+        self._map: mmap.mmap | None = None
+        self._view: memoryview | None = None
+        if use_mmap and self.file_size > 0:
+            try:
+                self._map = mmap.mmap(self._f.fileno(), 0, access=mmap.ACCESS_READ)
+                self._view = memoryview(self._map)
+            except (OSError, ValueError):  # a pipe, a special file: read() as usual
+                self._map = None
         self.segment_start, self.segment_end = self._header()
         self.pos = self.segment_start
 
     def close(self) -> None:
-        """Close the file."""
+        """Close the file (a mapping still viewed by a block is left to the garbage
+        collector)."""
+        if self._map is not None:
+            with contextlib.suppress(BufferError):  # a block's view is still alive
+                if self._view is not None:
+                    self._view.release()
+                self._map.close()
+            self._map = self._view = None
         self._f.close()
 
     @property
@@ -224,7 +244,12 @@ class Walker:
         return self._f.read(n)
 
     def _read_buffer(self, pos: int, n: int) -> memoryview:
-        """``n`` bytes from ``pos`` into the reused cluster buffer (fewer at the file's end)."""
+        """``n`` bytes from ``pos`` (fewer at the file's end): a view of the file's mapping,
+        or read into the cluster buffer, which is reused from cluster to cluster."""
+        end = min(pos + n, self.file_size)
+        # a mapped page past the file's end would kill the process (SIGBUS): check first
+        if self._view is not None and os.fstat(self._f.fileno()).st_size >= end:
+            return self._view[pos:end]
         if len(self._buf) < n:
             self._buf = bytearray(max(n, len(self._buf) * 5 // 4))
         view = memoryview(self._buf)[:n]
