@@ -29,14 +29,14 @@ device timestamps (``acc_timestamp_ns // 1000``). ``K4A_DEPTH_DELAY_NS`` is repo
 to group images into captures, as the SDK does; it is not added to any timestamp.
 
 PyAV reads the header (tracks, tags, attachments, duration). The frames come from the EBML
-walker of :mod:`devices.kinect.ebml` in one pass: each cluster is read once into a reused
-buffer, its ``CRC-32`` checked on that buffer, its blocks sliced out of it; every level-1
-element and cluster child must be whole. Colour is copied out as bytes, depth and IR are
-byte-swapped once (``b16g`` is big-endian) into pooled images, IMU records are unpacked. A
-truncated or damaged file is read up to what is whole; :class:`ReadReport` says where it
-broke. Only a file that is not a Matroska file, not an Azure Kinect recording, or has no
-calibration is refused, with a :class:`KinectRecordingError` naming the file, what is missing
-and what to do.
+walker of :mod:`devices.kinect.ebml` in one pass: each cluster is a view of the file's memory
+mapping (or read once into a reused buffer), its ``CRC-32`` checked on it, its blocks sliced
+out of it; every level-1 element and cluster child must be whole. Colour is copied out as
+bytes, depth and IR are byte-swapped once (``b16g`` is big-endian) into pooled images, IMU
+records are unpacked. A truncated or damaged file is read up to what is whole;
+:class:`ReadReport` says where it broke. Only a file that is not a Matroska file, not an Azure
+Kinect recording, or has no calibration is refused, with a :class:`KinectRecordingError`
+naming the file, what is missing and what to do.
 """
 
 from __future__ import annotations
