@@ -583,3 +583,27 @@ def test_a_file_cut_while_it_is_read_is_reported_not_a_crash(tmp_path: Path) -> 
     assert [int(f.depth_mm[0, 0]) for f in rest] == list(range(1001, 1001 + len(rest)))
     assert r.report.finished and not r.report.complete
     assert r.report.broken_at_byte is not None and r.report.broken_at_byte <= size // 2
+
+
+def test_the_walker_reads_the_same_blocks_mapped_and_with_read(tmp_path: Path) -> None:
+    from devices.kinect.ebml import Walker
+
+    p = make_k4a_mkv(tmp_path / "w.mkv", frames=3, layout="k4arecorder",
+                     calibration=json.dumps(made_up_json()).encode())
+    data = bytearray(p.read_bytes())
+    data[len(data) // 2] ^= 0x10  # one flipped bit: the middle cluster fails its CRC-32
+    p.write_bytes(bytes(data))
+    seen = []
+    for use_mmap in (True, False):
+        w = Walker(p, use_mmap=use_mmap)
+        blocks = [(b.track, b.time_ns, b.pos, hashlib.sha256(b.data).hexdigest(), b.damaged)
+                  for b in w.blocks()]
+        w.finish()
+        seen.append((blocks, [d.what for d in w.damage]))
+        w.close()
+    assert seen[0] == seen[1]
+    blocks, damage = seen[0]
+    assert len(damage) == 1 and "CRC-32" in damage[0]
+    assert any(b[4] for b in blocks) and not all(b[4] for b in blocks)
+    # 3 captures of colour, depth and IR, and the IMU at 1.6 kHz
+    assert sum(1 for b in blocks if b[0] != 4) == 9
