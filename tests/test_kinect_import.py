@@ -1,4 +1,4 @@
-"""Recording -> session file (``acquire.import_kinect``) and the ``kinect-recording`` plugin."""
+"""Recording -> session file (``acquire.importers.kinect``) and the ``kinect-recording`` plugin."""
 
 from __future__ import annotations
 
@@ -11,14 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acquire.import_kinect import import_recording, log_time_anchor_ns
+from acquire.importers.kinect import import_recording, log_time_anchor_ns
 from devices import registry
 from devices.errors import DeviceError
-from devices.kinect.mkv import KinectRecordingError, open_recording
+from devices.kinect.frames import KinectRecordingError
+from devices.kinect.mkv import open_recording
 from processing.load import read_messages, scan
 from tests.device_contract import DeviceContract
+from tests.kinect_synth import LAYOUTS
 from tests.test_kinect_calibration import made_up_json
-from tests.test_kinect_mkv import make_k4a_mkv
+from tests.test_kinect_mkv import frame_time_us, make_k4a_mkv
 
 FIXTURE = (Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "azure-kinect"
            / "recording.mkv")
@@ -162,20 +164,22 @@ def test_a_truncated_recording_imports_what_is_whole(fixture_path: Path,
     assert "INCOMPLETE" in report.summary()
 
 
-def test_a_foreign_file_writes_nothing(tmp_path: Path) -> None:
-    src = make_k4a_mkv(tmp_path / "other.mkv", k4a_tags=False, frames=1)
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_a_foreign_file_writes_nothing(tmp_path: Path, layout: str) -> None:
+    src = make_k4a_mkv(tmp_path / "other.mkv", k4a_tags=False, frames=1, layout=layout)
     out = tmp_path / "other.mcap"
     with pytest.raises(KinectRecordingError, match="other.mkv"):
         import_recording(src, out)
     assert not out.exists()
 
 
+@pytest.mark.parametrize("layout", LAYOUTS)
 @pytest.mark.parametrize(("color", "encoding", "step"), [("yuyv422", "yuyv", 2560),
                                                          ("nv12", "rgb8", 3840)])
 def test_raw_colour_recordings_import_as_raw_images(tmp_path: Path, color: str, encoding: str,
-                                                    step: int) -> None:
+                                                    step: int, layout: str) -> None:
     src = make_k4a_mkv(tmp_path / f"{color}.mkv", color=color, frames=2,
-                       calibration=json.dumps(made_up_json()).encode())
+                       calibration=json.dumps(made_up_json()).encode(), layout=layout)
     report = import_recording(src, tmp_path / f"{color}.mcap", device="cam")
     assert report.complete, report.summary()
     msgs = list(read_messages(report.path, ["/cam/color"]))
@@ -186,7 +190,8 @@ def test_raw_colour_recordings_import_as_raw_images(tmp_path: Path, color: str, 
     if encoding == "rgb8":  # converted from NV12: the colour survives
         rgb = np.frombuffer(img.data, np.uint8).reshape(720, 1280, 3)
         assert abs(int(rgb[..., 0].mean()) - 40) <= 6 and abs(int(rgb[..., 1].mean()) - 128) <= 6
-    assert [m.publish_time_ns for m in msgs] == [1_000_000_000, 1_033_000_000]
+    assert [m.publish_time_ns for m in msgs] == [
+        1_000_000_000 + frame_time_us(i, 30, layout) * 1000 for i in (0, 1)]
 
 
 # -- the plugin -----------------------------------------------------------------------------------
@@ -312,3 +317,40 @@ def test_a_rig_records_the_recording_as_its_camera(registered: None, fixture_pat
     assert any(e["kind"] == "recording_end" and e.get("device") == "cam" for e in s.events)
     (color,) = read_messages(res.path, ["/cam/color"])
     assert color.publish_time_ns == 800_222_000
+
+
+def test_the_fast_imu_json_is_the_schemas_own_encoding(tmp_path: Path) -> None:
+    from acquire.importers.kinect import imu_json
+    from devices.kinect.recording import stream_specs
+
+    src = make_k4a_mkv(tmp_path / "imu.mkv", frames=1, layout="k4arecorder",
+                       calibration=json.dumps(made_up_json()).encode())
+    (spec,) = stream_specs(open_recording(src).info, device="k", streams=["imu"])
+    payload = {"acc_time_us": 336277, "gyro_time_us": 336377,
+               "acc_mps2": [-2.888193130493164, -0.19380511343479156, -9.43713665008545],
+               "gyro_radps": [-0.0010146003914996982, 0.0, 1e-7], "temperature_c": None}
+    t_ns = 1_598_887_237_336_277_001
+    fast = imu_json(payload, t_ns)
+    assert fast is not None
+    assert fast == spec.schema.encode(payload, t_ns, "k_imu")  # byte for byte
+    assert json.loads(fast)["timestamp"] == {"sec": 1_598_887_237, "nsec": 336_277_001}
+    assert imu_json({**payload, "acc_mps2": [float("nan"), 0.0, 0.0]}, t_ns) is None
+
+
+@pytest.mark.parametrize("shape", [(576, 640), (4, 3, 3), (1, 200)])
+def test_raw_images_framed_directly_parse_as_the_protobuf_message(shape: tuple[int, ...]) -> None:
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+
+    from devices.schemas import raw_image
+
+    dtype = np.uint16 if len(shape) == 2 else np.uint8
+    arr = (np.arange(np.prod(shape)) % 251).astype(dtype).reshape(shape)
+    got = RawImage.FromString(raw_image().encode(arr, 1_500_000_000_123, "cam_depth"))
+    want = RawImage(frame_id="cam_depth", width=shape[1], height=shape[0],
+                    encoding="16UC1" if dtype == np.uint16 else
+                    ("rgb8" if len(shape) == 3 else "mono8"),
+                    step=shape[1] * (shape[2] if len(shape) == 3 else 1) * arr.itemsize,
+                    data=arr.tobytes())
+    want.timestamp.FromNanoseconds(1_500_000_000_123)
+    assert got == want
+    assert np.array_equal(np.frombuffer(got.data, dtype).reshape(shape), arr)

@@ -26,19 +26,27 @@ the ``kinect/import`` metadata say what was skipped and where the file broke.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import json
 import logging
+import math
 import platform
+import queue
 import socket
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from acquire import __version__
 from acquire.store import SessionWriter
-from devices.kinect.mkv import KinectRecording, ReadReport
+from devices.base import StreamSpec
+from devices.kinect.frames import ReadReport
+from devices.kinect.mkv import MkvRecording
 from devices.kinect.recording import STREAMS, recording_items, stream_specs
 
 log = logging.getLogger(__name__)
@@ -69,7 +77,7 @@ class ImportReport:
     counts
         Messages per stream.
     read
-        How reading the recording went (:class:`devices.kinect.mkv.ReadReport`).
+        How reading the recording went (:class:`devices.kinect.frames.ReadReport`).
     elapsed_s
         Wall time of the import, s.
     log_time_anchor_ns
@@ -131,9 +139,75 @@ def _resolve_out(mkv: Path, out: Path) -> Path:
     return out
 
 
+_END = object()
+
+_IMU_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"acc_time_us":%d,"gyro_time_us":%d,'
+             '"acc_mps2":[%r,%r,%r],"gyro_radps":[%r,%r,%r],"temperature_c":null}')
+
+
+def imu_json(payload: dict[str, Any], log_time_ns: int) -> bytes | None:
+    """The ``touchrig.KinectImu`` JSON of one IMU payload, as the schema's encoder writes it.
+
+    Five times faster than the generic encoder, which is a third of an import's CPU at the
+    IMU's 1.6 kHz. None when a value is not finite (the generic encoder is then used).
+    """
+    acc, gyro = payload["acc_mps2"], payload["gyro_radps"]
+    values = (*acc, *gyro)
+    if payload["temperature_c"] is not None or not all(map(math.isfinite, values)):
+        return None
+    sec, nsec = divmod(log_time_ns, 1_000_000_000)
+    return (_IMU_JSON % (sec, nsec, payload["acc_time_us"], payload["gyro_time_us"],
+                         *values)).encode()
+
+
+def _encoded(rec: MkvRecording, specs: list[StreamSpec], device: str, streams: list[str],
+             log_offset_ns: int, depth: int = 32) -> Iterator[tuple[str, bytes, int, int, int]]:
+    """(stream, message bytes, log_time ns, publish_time ns, sequence) in file order.
+
+    The recording is read and its messages encoded in a thread of their own, ``depth``
+    messages ahead: reading, CRC-32, numpy and zstd release the GIL, so the reader runs while
+    the writer's thread waits on zstd. ``log_time`` is ``log_offset_ns`` + device time.
+    """
+    schemas = {s.name: s.schema for s in specs}
+    q: queue.Queue[Any] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for item in recording_items(rec, device=device, streams=streams):
+                log_ns = log_offset_ns + item.device_time_us * 1000
+                data = imu_json(item.payload, log_ns) if item.stream == "imu" else None
+                if data is None:
+                    data = schemas[item.stream].encode(item.payload, log_ns, item.frame_id)
+                q.put((item.stream, data, log_ns, item.device_time_us * 1000, item.seq))
+                if stop.is_set():
+                    return
+            q.put(_END)
+        except BaseException as err:  # handed to the writing thread, raised there
+            q.put(err)
+
+    reader = threading.Thread(target=produce, name="kinect-import-read", daemon=True)
+    reader.start()
+    try:
+        while True:
+            got = q.get()
+            if got is _END:
+                return
+            if isinstance(got, BaseException):
+                raise got
+            yield got
+    finally:
+        stop.set()
+        while reader.is_alive():  # unblock a reader waiting on a full queue
+            with contextlib.suppress(queue.Empty):
+                q.get(timeout=0.05)
+        reader.join()
+
+
 def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str = "kinect",
                      streams: tuple[str, ...] = STREAMS, compression: str = "zstd",
-                     chunk_mb: float = 4.0, keep_damaged: bool = False,
+                     compression_level: int = 1, compression_threads: int = 2,
+                     chunk_mb: float = 16.0, keep_damaged: bool = False,
                      verify_crc: bool = True,
                      calibration_json: bytes | str | Path | None = None) -> ImportReport:
     """Write an Azure Kinect recording into a new session file.
@@ -152,8 +226,10 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
         file has).
     compression
         ``zstd``, ``lz4`` or ``none``.
+    compression_level, compression_threads
+        zstd's level and threads (see :class:`acquire.store.SessionWriter`).
     chunk_mb
-        MCAP chunk size, MiB.
+        MCAP chunk size, MiB (16: enough for zstd's threads to share a chunk).
     keep_damaged
         Also write frames from clusters that fail their CRC-32.
     verify_crc
@@ -168,7 +244,7 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
 
     Raises
     ------
-    devices.kinect.mkv.KinectRecordingError
+    devices.kinect.frames.KinectRecordingError
         The recording is missing, not an MKV, not from an Azure Kinect or has no calibration;
         nothing is written.
     FileExistsError, FileNotFoundError
@@ -178,8 +254,8 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
     """
     t_start = time.perf_counter()
     src = Path(mkv_path)
-    rec = KinectRecording(src, calibration_json=calibration_json, verify_crc=verify_crc,
-                          keep_damaged=keep_damaged)
+    rec = MkvRecording(src, calibration_json=calibration_json, verify_crc=verify_crc,
+                        keep_damaged=keep_damaged)
     info = rec.info
     out = _resolve_out(src, Path(out_path))
     anchor_ns = log_time_anchor_ns(info.creation_time_utc)
@@ -189,6 +265,8 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
     counts = {s.name: 0 for s in specs}
     n = 0
     with SessionWriter(out, chunk_size_bytes=int(chunk_mb * 2**20), compression=compression,
+                       compression_level=compression_level,
+                       compression_threads=compression_threads,
                        library=f"touchrig {__version__} import") as w:
         w.add_metadata("touchrig", {
             "version": __version__,
@@ -215,14 +293,12 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
         w.add_metadata("kinect/calibration", {
             k: json.dumps(v) for k, v in rec.calibration().summary().items()})
         ids = {s.name: w.add_stream(device, PLUGIN, s) for s in specs}
-        schemas = {s.name: s.schema for s in specs}
         write = w.write
-        for item in recording_items(rec, device=device, streams=wanted):
-            log_ns = anchor_ns + (item.device_time_us - start_us) * 1000
-            data = schemas[item.stream].encode(item.payload, log_ns, item.frame_id)
-            write(ids[item.stream], data, log_time_ns=log_ns,
-                  publish_time_ns=item.device_time_us * 1000, sequence=item.seq)
-            counts[item.stream] += 1
+        for stream, data, log_ns, publish_ns, seq in _encoded(rec, specs, device, wanted,
+                                                              anchor_ns - start_us * 1000):
+            write(ids[stream], data, log_time_ns=log_ns, publish_time_ns=publish_ns,
+                  sequence=seq)
+            counts[stream] += 1
             n += 1
         report = rec.report
         w.add_metadata("kinect/import", {**report.as_metadata(),
@@ -239,30 +315,4 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
                           anchor_ns, list(report.problems))
     (log.info if result.complete else log.warning)("%s", result.summary())
     return result
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m acquire.import_kinect RECORDING.mkv OUT.mcap`` (until the CLI has it)."""
-    import argparse
-
-    from devices.kinect.mkv import KinectRecordingError
-
-    p = argparse.ArgumentParser(prog="python -m acquire.import_kinect",
-                                description="Import an Azure Kinect recording")
-    p.add_argument("recording")
-    p.add_argument("--out", required=True)
-    p.add_argument("--keep-damaged", action="store_true")
-    args = p.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    try:
-        r = import_recording(args.recording, args.out, keep_damaged=args.keep_damaged)
-    except (KinectRecordingError, FileExistsError, FileNotFoundError) as err:
-        sys.stderr.write(f"touchrig import: {err}\n")
-        return 2
-    sys.stdout.write(f"{r.summary()}\n{r.path}\n")
-    return 0 if r.complete else 1
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
 
