@@ -247,8 +247,17 @@ def print_info(path: str | Path, as_json: bool) -> int:
     if as_json:
         print(json.dumps(s.as_dict(), indent=2))
         return 0
-    state = "finalized" if s.finalized else "NOT FINALIZED"
+    if s.damaged:
+        got = (f"{s.messages} of {s.expected_messages} messages readable"
+               if s.expected_messages is not None else f"{s.messages} messages readable")
+        state = f"DAMAGED: {got}" + ("" if s.finalized else ", NOT FINALIZED")
+    else:
+        state = "finalized" if s.finalized else "NOT FINALIZED"
     print(f"session  {p}  ({state}; written by {s.library or 'unknown'})")
+    for line in s.damaged:
+        print(f"  damaged: {line}")
+    if s.damaged and s.finalized:
+        print(f"  `touchrig recover {p}` writes a copy with every intact record.")
     if not s.finalized:
         print(f"  reading stopped near byte {s.truncated_at}: {s.error or 'no footer'}; "
               f"everything before it is shown. `touchrig recover {p}` writes a finalized copy.")

@@ -3,21 +3,30 @@
 Everything here reads the MCAP file only; no driver and no session runner is imported, so it
 runs on a laptop, in a notebook or on a cluster long after the rig is gone.
 
-Files are read sequentially with ``mcap``'s stream reader, which works for finalized files and
-for files whose writer was killed: reading stops cleanly at the first incomplete record and
-reports where (:attr:`SessionSummary.truncated_at`). :func:`recover` rewrites such a file into a
-finalized one.
+The reader walks the file record by record (:func:`iter_records`): it works for finalized
+files and for files whose writer was killed (reading stops cleanly at the first incomplete
+record and reports where, :attr:`SessionSummary.truncated_at`), and it steps over a damaged
+chunk (bad CRC, undecompressable, an unknown opcode) and keeps every intact record after it,
+noting the damage (:attr:`SessionSummary.damaged`). :func:`recover` rewrites such a file into
+a finalized one. Arrays per stream come from :func:`processing.session.open_session`.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Iterable, Iterator
+import os
+import struct
+import threading
+import zlib
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from io import BytesIO
 from pathlib import Path
-from typing import IO, Any, cast
+from typing import Any
 
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
     Channel,
@@ -26,101 +35,289 @@ from mcap.records import (
     Message,
     Metadata,
     Schema,
+    Statistics,
 )
-from mcap.stream_reader import StreamReader
+
+from devices.sessionfile import EVENTS_TOPIC
 
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "MAGIC",
     "DecodedMessage",
     "SessionSummary",
     "StreamSummary",
+    "chunk_payload",
     "copy_records",
     "decode_message",
+    "decoder_for",
+    "inner_records",
+    "iter_records",
     "read_messages",
     "recover",
     "scan",
+    "top_records",
 ]
+
+#: The eight bytes an MCAP file starts and ends with.
+MAGIC = b"\x89MCAP0\r\n"
+_HEAD = struct.Struct("<BQ")
+_MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, uncompressed crc
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+
+
+class ChunkError(ValueError):
+    """A chunk that cannot be read (bad CRC, bad compression, truncated inside)."""
 
 
 @dataclass
 class _Scan:
-    """Where a sequential read ended."""
+    """Where a sequential read ended and what it stepped over.
+
+    Attributes
+    ----------
+    finalized
+        A footer (and the closing magic) was reached.
+    truncated_at
+        Byte offset where reading stopped before a footer, else None.
+    error
+        Why reading stopped.
+    damaged
+        One line per damaged record that was skipped (offset, what, what to do).
+    statistics
+        The file's own Statistics record, when it was read.
+    """
 
     finalized: bool = False
     truncated_at: int | None = None
     error: str = ""
+    damaged: list[str] = field(default_factory=list)
+    statistics: Statistics | None = None
 
 
-class _CountingFile:
-    """Counts the bytes read, to report where a broken file stops."""
+def top_records(f: Any, state: _Scan, *, path: str | Path = "",
+                validate_crcs: bool = True) -> Iterator[tuple[int, int, bytes]]:
+    """Every whole top-level record of an open MCAP file: ``(opcode, offset, body)``.
 
-    def __init__(self, f: Any) -> None:
-        self.f = f
-        self.pos = 0
+    Stops quietly at an incomplete record (a killed writer), noting the offset in ``state``;
+    stops after the footer. The data section's CRC is checked when ``validate_crcs``.
 
-    def read(self, n: int | None = -1) -> bytes:
-        data: bytes = self.f.read(n)
-        self.pos += len(data)
-        return data
+    Raises
+    ------
+    ValueError
+        When the file does not start with the MCAP magic.
+    """
+    magic = f.read(8)
+    if magic != MAGIC:
+        raise ValueError(f"{path} is not an MCAP file (it starts with {magic[:8]!r})")
+    try:
+        size = os.fstat(f.fileno()).st_size
+    except (AttributeError, OSError):
+        size = None
+    pos = 8
+    crc = zlib.crc32(magic) if validate_crcs else 0
+    in_data = True
+    while True:
+        head = f.read(9)
+        if len(head) < 9:
+            state.truncated_at = pos
+            state.error = "no footer" if not head else "truncated record header"
+            break
+        op, length = _HEAD.unpack(head)
+        if size is not None and pos + 9 + length > size:
+            state.truncated_at = pos
+            state.error = (f"record 0x{op:02x} at byte {pos} claims {length} bytes, "
+                           f"the file ends {size - pos - 9} bytes later")
+            break
+        body = f.read(length)
+        if len(body) < length:
+            state.truncated_at = pos
+            state.error = f"record 0x{op:02x} at byte {pos} is cut short"
+            break
+        if op == Opcode.DATA_END:
+            in_data = False
+            want = _U32.unpack_from(body, 0)[0] if len(body) >= 4 else 0
+            if validate_crcs and want and want != crc:
+                state.damaged.append(f"byte {pos}: the data section's CRC does not match "
+                                     f"(expected {want:#010x}, found {crc:#010x})")
+        elif validate_crcs and in_data:
+            crc = zlib.crc32(body, zlib.crc32(head, crc))
+        yield op, pos, body
+        pos += 9 + length
+        if op == Opcode.FOOTER:
+            if f.read(8) == MAGIC:
+                state.finalized = True
+            else:
+                state.truncated_at = pos
+                state.error = "the closing magic after the footer is missing"
+            break
 
-    def readable(self) -> bool:
-        return True
+
+def chunk_payload(body: bytes, *, validate_crc: bool = True) -> tuple[int, int, bytes]:
+    """A chunk record's ``(message_start_time, message_end_time, records)``, decompressed.
+
+    Raises
+    ------
+    ChunkError
+        When the chunk is cut short, its compression is unknown or broken, or its CRC fails.
+    """
+    try:
+        start, end, usize, ucrc = _CHUNK_HEAD.unpack_from(body, 0)
+        clen = _U32.unpack_from(body, 28)[0]
+        compression = body[32:32 + clen].decode()
+        dlen = _U64.unpack_from(body, 32 + clen)[0]
+    except (struct.error, UnicodeDecodeError) as err:
+        raise ChunkError(f"chunk header unreadable ({err})") from err
+    data = body[40 + clen:40 + clen + dlen]
+    if len(data) < dlen:
+        raise ChunkError(f"chunk data cut short ({len(data)} of {dlen} bytes)")
+    try:
+        if compression == "zstd":
+            import zstandard
+
+            data = zstandard.decompress(data, usize)
+        elif compression == "lz4":
+            import lz4.frame
+
+            data = lz4.frame.decompress(data)
+        elif compression:
+            raise ChunkError(f"unknown chunk compression {compression!r}")
+    except ChunkError:
+        raise
+    except Exception as err:
+        raise ChunkError(f"{compression} decompression failed ({err})") from err
+    if len(data) != usize:
+        raise ChunkError(f"chunk decompressed to {len(data)} bytes, its header says {usize}")
+    if validate_crc and ucrc and zlib.crc32(data) != ucrc:
+        raise ChunkError(f"chunk CRC mismatch (expected {ucrc:#010x}, "
+                         f"found {zlib.crc32(data):#010x})")
+    return start, end, data
+
+
+def inner_records(data: bytes) -> Iterator[tuple[int, int, int]]:
+    """``(opcode, body_start, body_end)`` of every record inside a decompressed chunk.
+
+    Raises
+    ------
+    ChunkError
+        When a record inside runs past the chunk's end.
+    """
+    n = len(data)
+    pos = 0
+    unpack = _HEAD.unpack_from
+    while pos + 9 <= n:
+        op, length = unpack(data, pos)
+        start = pos + 9
+        end = start + length
+        if end > n:
+            raise ChunkError(f"a record inside the chunk at offset {pos} runs past its end")
+        yield op, start, end
+        pos = end
+
+
+_READERS: dict[int, Callable[[ReadDataStream, int], Any]] = {
+    Opcode.HEADER: lambda s, n: Header.read(s),
+    Opcode.FOOTER: lambda s, n: Footer.read(s),
+    Opcode.SCHEMA: lambda s, n: Schema.read(s),
+    Opcode.CHANNEL: lambda s, n: Channel.read(s),
+    Opcode.MESSAGE: Message.read,
+    Opcode.ATTACHMENT: lambda s, n: Attachment.read(s),
+    Opcode.METADATA: lambda s, n: Metadata.read(s),
+    Opcode.STATISTICS: lambda s, n: Statistics.read(s),
+}
+#: Records a reader of the data skips (indexes, offsets): known, not damage.
+_SKIPPED = {Opcode.MESSAGE_INDEX, Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX,
+            Opcode.METADATA_INDEX, Opcode.SUMMARY_OFFSET, Opcode.DATA_END}
+
+
+def _record(op: int, body: bytes | memoryview) -> Any:
+    return _READERS[op](ReadDataStream(BytesIO(body)), len(body))
 
 
 def iter_records(path: str | Path, state: _Scan | None = None) -> Iterator[Any]:
-    """Every record of a session file in order, stopping quietly at a broken tail.
+    """Every readable record of a session file in order (``mcap.records`` objects).
+
+    Chunks are opened and their records yielded. A damaged chunk (CRC, compression, an
+    unknown opcode in its place) is skipped and noted in ``state.damaged``; reading goes on
+    with the next record. Reading stops quietly at an incomplete tail (a killed writer).
 
     Parameters
     ----------
     path
         The MCAP file.
     state
-        Filled in with whether a footer was reached, and where reading stopped otherwise.
+        Filled in with whether a footer was reached, where reading stopped otherwise, what
+        was skipped, and the file's Statistics record.
     """
     state = state if state is not None else _Scan()
-    with open(path, "rb") as raw:
-        f = _CountingFile(raw)
-        reader = StreamReader(cast(IO[bytes], f), validate_crcs=True,
-                              record_size_limit=1 << 32)
-        it = reader.records
-        count = 0
-        while True:
-            try:
-                record = next(it)
-            except StopIteration:
-                break
-            except Exception as err:  # truncated or corrupt tail
-                if count == 0:
-                    raise ValueError(f"{path} is not an MCAP file ({type(err).__name__}: "
-                                     f"{err})") from err
-                state.truncated_at = f.pos
-                state.error = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
-                log.info("%s: reading stopped near byte %d (%s)", path, f.pos, state.error)
-                break
-            if isinstance(record, Footer):
-                state.finalized = True
-            count += 1
-            yield record
+    with open(path, "rb") as f:
+        for op, pos, body in top_records(f, state, path=path):
+            if op == Opcode.CHUNK:
+                try:
+                    _, _, data = chunk_payload(body)
+                    inner = [(iop, s, e) for iop, s, e in inner_records(data)]
+                except ChunkError as err:
+                    state.damaged.append(f"byte {pos}: chunk skipped: {err}")
+                    log.warning("%s: chunk at byte %d skipped: %s", path, pos, err)
+                    continue
+                view = memoryview(data)
+                for iop, s, e in inner:
+                    if iop in _READERS:
+                        yield _record(iop, view[s:e])
+            elif op in _READERS:
+                try:
+                    r = _record(op, body)
+                except Exception as err:
+                    state.damaged.append(f"byte {pos}: record 0x{op:02x} unreadable ({err})")
+                    continue
+                if isinstance(r, Statistics):
+                    state.statistics = r
+                yield r
+            elif op not in _SKIPPED:
+                state.damaged.append(f"byte {pos}: unknown record opcode 0x{op:02x} "
+                                     f"({len(body)} bytes) skipped")
+    if state.truncated_at is not None:
+        log.info("%s: reading stopped near byte %d (%s)", path, state.truncated_at, state.error)
 
 
 # -- decoding -------------------------------------------------------------------------------
 
-_DECODERS: dict[int, Any] = {}
+_DECODERS: dict[tuple[str, str, bytes], Callable[[bytes], Any]] = {}
+_DECODERS_LOCK = threading.Lock()
+
+
+def decoder_for(schema: Schema) -> Callable[[bytes], Any]:
+    """The protobuf decoder of a schema: built once per schema (name and definition), shared.
+
+    Safe under threads: the table is only written under a lock and a decoder is never
+    replaced; a schema's identity is its name, encoding and bytes (not the file's schema id,
+    which another file reuses for another schema).
+    """
+    key = (schema.encoding, schema.name, schema.data)
+    dec = _DECODERS.get(key)
+    if dec is None:
+        with _DECODERS_LOCK:
+            dec = _DECODERS.get(key)
+            if dec is None:
+                from mcap_protobuf.decoder import DecoderFactory
+
+                made = DecoderFactory().decoder_for("protobuf", schema)
+                if made is None:
+                    raise ValueError(f"schema {schema.name} ({schema.encoding}) has no "
+                                     "protobuf decoder")
+                dec = made
+                _DECODERS[key] = dec
+    return dec
 
 
 def decode_message(schema: Schema | None, channel: Channel, data: bytes) -> Any:
-    """Decode one message: protobuf to a message object, JSON to a dict."""
+    """Decode one message: protobuf to a message object, JSON to a dict, else the bytes."""
     if channel.message_encoding == "json":
         return json.loads(data)
     if channel.message_encoding == "protobuf" and schema is not None:
-        dec = _DECODERS.get(schema.id)
-        if dec is None or getattr(dec, "_schema_data", None) != schema.data:
-            from mcap_protobuf.decoder import DecoderFactory
-
-            dec = DecoderFactory().decoder_for(channel.message_encoding, schema)
-            _DECODERS[schema.id] = dec
-        return dec(data) if dec else data
+        return decoder_for(schema)(data)
     return data
 
 
@@ -150,7 +347,6 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None,
         Decode payloads (else ``message`` is the raw bytes).
     """
     wanted = set(topics) if topics is not None else None
-    _DECODERS.clear()
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     for r in iter_records(path):
@@ -209,11 +405,28 @@ class SessionSummary:
     metadata: dict[str, dict[str, str]]
     attachments: list[str]
     library: str = ""
+    #: One line per damaged record that was skipped, and any disagreement with the file's
+    #: own Statistics record (a file can have a footer and still be damaged).
+    damaged: list[str] = field(default_factory=list)
+    #: Messages the file's Statistics record counts (None when there is none).
+    expected_messages: int | None = None
+
+    @property
+    def messages(self) -> int:
+        """Messages read."""
+        return sum(s.count for s in self.streams)
+
+    @property
+    def intact(self) -> bool:
+        """Finalized, nothing skipped and every message its Statistics counts was read."""
+        return self.finalized and not self.damaged
 
     def as_dict(self) -> dict[str, Any]:
         return {
             "path": str(self.path), "finalized": self.finalized,
             "truncated_at": self.truncated_at, "error": self.error,
+            "intact": self.intact, "damaged": self.damaged, "messages": self.messages,
+            "expected_messages": self.expected_messages,
             "duration_s": round(self.duration_s, 6), "start_ns": self.start_ns,
             "end_ns": self.end_ns, "library": self.library,
             "streams": [s.as_dict() for s in self.streams], "events": self.events,
@@ -227,8 +440,13 @@ def _event_dict(msg: Any, log_time: int) -> dict[str, Any]:
             "end_ns": msg.end_time.ToNanoseconds(), "kind": meta.pop("kind", ""), **meta}
 
 
-def scan(path: str | Path, *, events_topic: str = "/session/events") -> SessionSummary:
+def scan(path: str | Path, *, events_topic: str = EVENTS_TOPIC) -> SessionSummary:
     """Read a whole session file and summarise it.
+
+    The messages read are compared with the file's Statistics record (when it has one): a
+    chunk whose opcode was overwritten is skipped by every MCAP reader as an unknown record,
+    so a file with a footer can still lack messages; each disagreement is reported in
+    :attr:`SessionSummary.damaged`.
 
     Drops are gaps in each stream's MCAP sequence numbers (the devices' own counters), for
     every stream, regular or not; a sequence that goes backwards starts a new segment (a
@@ -292,9 +510,31 @@ def scan(path: str | Path, *, events_topic: str = "/session/events") -> SessionS
     # Streams written without sequence numbers (events, clock estimates: always 0) show no
     # gaps, so they report no drops.
     duration = (t_max - t_min) / 1e9 if t_min is not None and t_max is not None else 0.0
+    damaged = list(state.damaged)
+    expected = None
+    if state.statistics is not None:
+        expected = state.statistics.message_count
+        damaged += _compare_statistics(state.statistics, streams)
     return SessionSummary(Path(path), state.finalized, state.truncated_at, state.error,
                           duration, t_min, t_max, sorted(streams.values(), key=lambda s: s.topic),
-                          events, metadata, attachments, library)
+                          events, metadata, attachments, library, damaged, expected)
+
+
+def _compare_statistics(stats: Statistics, streams: dict[int, StreamSummary]) -> list[str]:
+    """Disagreements between the messages read and the file's Statistics record."""
+    out = []
+    read = sum(s.count for s in streams.values())
+    if stats.message_count != read:
+        out.append(f"the file's Statistics count {stats.message_count} messages, "
+                   f"{read} were readable ({stats.message_count - read} lost in damaged "
+                   "records); `touchrig recover` keeps every intact chunk")
+    for cid, want in sorted(stats.channel_message_counts.items()):
+        st = streams.get(cid)
+        got = st.count if st is not None else 0
+        if got != want:
+            name = st.topic if st is not None else f"channel {cid}"
+            out.append(f"{name}: {got} of {want} messages readable")
+    return out
 
 
 # -- recovery -------------------------------------------------------------------------------
@@ -310,6 +550,8 @@ class RecoverReport:
     was_finalized: bool
     truncated_at: int | None
     last_log_ns: int | None
+    #: Damaged records that were skipped (the intact ones after them are kept).
+    damaged: tuple[str, ...] = ()
 
 
 def copy_records(src: str | Path, writer: Any, *, library: str = "touchrig") -> dict[str, Any]:
@@ -356,14 +598,17 @@ def copy_records(src: str | Path, writer: Any, *, library: str = "touchrig") -> 
     if not started:
         writer.start(profile="", library=library)
     return {"messages": n, "last_log_ns": last, "finalized": state.finalized,
-            "truncated_at": state.truncated_at, "error": state.error}
+            "truncated_at": state.truncated_at, "error": state.error,
+            "damaged": list(state.damaged)}
 
 
 def recover(src: str | Path, dst: str | Path) -> RecoverReport:
     """Rewrite a (possibly unfinalized) session file into a finalized one.
 
     Every whole record before the broken tail is kept: schemas, channels, messages,
-    metadata and attachments.
+    metadata and attachments. A damaged chunk is skipped and every intact record after it
+    (later chunks, the ``session_summary`` metadata, the ``session_stop`` event) is kept;
+    the skipped records are listed in the ``recovered`` metadata record.
 
     Raises
     ------
@@ -378,7 +623,8 @@ def recover(src: str | Path, dst: str | Path) -> RecoverReport:
         got = copy_records(src, w, library="touchrig recover")
         w.add_metadata("recovered", {"source": str(src),
                                      "truncated_at": str(got["truncated_at"]),
-                                     "error": got["error"]})
+                                     "error": got["error"],
+                                     "damaged": json.dumps(got["damaged"])})
         w.finish()  # type: ignore[no-untyped-call]
     return RecoverReport(Path(src), dst, got["messages"], got["finalized"],
-                         got["truncated_at"], got["last_log_ns"])
+                         got["truncated_at"], got["last_log_ns"], tuple(got["damaged"]))
