@@ -1,8 +1,9 @@
 """The ``touchrig`` command line.
 
-Commands: ``devices``, ``check``, ``record``, ``info``, ``recover``, ``demo``. Exit codes: 0
-success; 1 the session was recorded but a device failed; 2 bad input (invalid rig, unwritable
-folder, unknown file); 3 the session file could not be written (disk full); 130 interrupted.
+Commands: ``devices``, ``check``, ``record``, ``info``, ``recover``, ``sync``, ``demo``. Exit
+codes: 0 success; 1 the session was recorded but a device failed; 2 bad input (invalid rig,
+unwritable folder, unknown file); 3 the session file could not be written (disk full); 130
+interrupted.
 """
 
 from __future__ import annotations
@@ -308,6 +309,61 @@ def cmd_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- sync -----------------------------------------------------------------------------------
+
+
+def _f(v: float | None, fmt: str) -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def print_sync(path: str | Path, as_json: bool) -> int:
+    """Refit every stream's clock offline and print the figures; 0, or 2 when unreadable."""
+    from processing.session import SessionError
+    from processing.sync import sync_session
+
+    p = Path(path)
+    if not p.is_file():
+        _err(f"{p}: no such session file")
+        return 2
+    try:
+        r = sync_session(p)
+    except (SessionError, OSError, ValueError) as err:
+        _err(f"{p} is not a readable MCAP session file: {err}")
+        return 2
+    if as_json:
+        print(json.dumps(r.as_dict(), indent=2))
+        return 0
+    what = "; simulated: error against the truth" if r.simulated else ""
+    print(f"session  {p}  (offline clock refit{what})")
+    print(f"  {'topic':<24} {'n':>8} {'seg':>4} {'offset s':>18} {'drift ppm':>10}"
+          f" {'resid ms':>9} {'dropped':>8} {'err rms ms':>11} {'err max ms':>11}"
+          f" {'err mean':>9}")
+    for st in r.streams:
+        m = st.main
+        print(f"  {st.topic:<24} {st.n:>8} {len(st.segments):>4} "
+              f"{_f(m.offset_ns / 1e9 if m else None, '.6f'):>18} "
+              f"{_f(m.drift_ppm if m else None, '.2f'):>10} {st.residual_ms_rms:>9.2f} "
+              f"{st.dropped:>8} {_f(st.sync_error_ms_rms, '.3f'):>11} "
+              f"{_f(st.sync_error_ms_max, '.3f'):>11} {_f(st.sync_error_ms_mean, '.3f'):>9}")
+        if st.fit_from:
+            print(f"    (too few samples: clock of {st.fit_from})")
+    if r.drops:
+        print(f"drops ({len(r.drops)} gaps):")
+        for d in r.drops[:20]:
+            print(f"  {d.topic:<24} {d.from_seq:>10} -> {d.to_seq:<10} {d.count:>6} lost "
+                  f"({d.seconds * 1e3:.1f} ms)")
+        if len(r.drops) > 20:
+            print(f"  ... {len(r.drops) - 20} more (--json lists them all)")
+    if r.simulated:
+        print("error: refitted acquisition time minus the truth, after the emulators' declared "
+              "constant latency (timestamps cannot observe it; see README, Processing)")
+    return 0
+
+
+def cmd_sync(args: argparse.Namespace) -> int:
+    return print_sync(args.session, args.json)
+
+
 # -- import ---------------------------------------------------------------------------------
 
 
@@ -416,6 +472,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("session", help="broken .mcap file")
     p.add_argument("--out", help="output file (default: NAME.recovered.mcap)")
     p.set_defaults(func=cmd_recover)
+
+    p = sub.add_parser("sync", help="refit every stream's clock offline; drops; the sync "
+                       "error against the truth in simulated sessions")
+    p.add_argument("session", help="session .mcap file (only read)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_sync)
 
     p = sub.add_parser("import", help="import an Azure Kinect recording (.mkv) into a session "
                        "file, without the SDK")

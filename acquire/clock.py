@@ -14,14 +14,17 @@ remains and cannot be seen from timestamps alone.
 
 The model is split into segments where the device clock goes backwards, where the relation
 jumps by more than ``reset_threshold_s``, or after a silence longer than ``gap_s`` (a
-reconnect); processing refits over the whole session.
+reconnect); processing refits over the whole session. The estimator itself lives in
+:mod:`processing.clockfit` (:class:`~processing.clockfit.LowerEnvelope`), so the offline
+refit (:mod:`processing.sync`) uses the same one.
 """
 
 from __future__ import annotations
 
-import bisect
 import time
 from dataclasses import dataclass
+
+from processing.clockfit import LowerEnvelope
 
 __all__ = ["ClockEstimate", "ClockModel", "SessionClock"]
 
@@ -104,14 +107,9 @@ class ClockModel:
         self.segment += 1
         self._x0: int | None = None
         self._y0 = 0
-        self._hx: list[float] = []  # lower hull, x (device ns from x0) increasing
-        self._hy: list[float] = []
-        self._n = 0
-        self._sum_x = 0.0
+        self._env = LowerEnvelope()  # x: device ns from x0, y: host ns from y0
         self._last_x = float("-inf")
         self._last_y = 0.0
-        self._fit: tuple[float, float] = (0.0, 1.0)  # (a, b): y = a + b x
-        self._dirty = False
         self._last_delay = 0.0
 
     def add(self, device_ns: int, host_ns: int) -> None:
@@ -120,46 +118,19 @@ class ClockModel:
             self._x0, self._y0 = device_ns, host_ns
         x = float(device_ns - self._x0)
         y = float(host_ns - self._y0)
-        if self._n:
+        if self._env.n:
             predicted = self._predict(x)
             if (x < self._last_x or abs(y - predicted) > self.reset_threshold_ns
                     or y - self._last_y > self.gap_ns):
                 self._start_segment()
                 self.add(device_ns, host_ns)
                 return
-        hx, hy = self._hx, self._hy
-        while len(hx) >= 2 and (
-            (hx[-1] - hx[-2]) * (y - hy[-2]) - (hy[-1] - hy[-2]) * (x - hx[-2]) <= 0
-        ):
-            hx.pop()
-            hy.pop()
-        if hx and x == hx[-1]:
-            hy[-1] = min(hy[-1], y)
-        else:
-            hx.append(x)
-            hy.append(y)
-        self._n += 1
-        self._sum_x += x
+        self._env.add(x, y)
         self._last_x, self._last_y = x, y
-        self._dirty = True
         self._last_delay = max(0.0, y - self._predict(x))
 
-    def _refit(self) -> None:
-        hx, hy = self._hx, self._hy
-        if len(hx) == 1:
-            self._fit = (hy[0] - hx[0], 1.0)
-        elif hx:
-            mean_x = self._sum_x / self._n
-            i = min(max(bisect.bisect_right(hx, mean_x), 1), len(hx) - 1)
-            b = (hy[i] - hy[i - 1]) / (hx[i] - hx[i - 1])
-            self._fit = (hy[i - 1] - b * hx[i - 1], b)
-        self._dirty = False
-
     def _predict(self, x: float) -> float:
-        if self._dirty:
-            self._refit()
-        a, b = self._fit
-        return a + b * x
+        return self._env.predict(x)
 
     def to_host(self, device_ns: int) -> int:
         """Estimated host monotonic time (ns) at which a sample of device time was taken."""
@@ -169,15 +140,13 @@ class ClockModel:
 
     def estimate(self) -> ClockEstimate:
         """The current fit."""
-        if self._dirty:
-            self._refit()
-        a, b = self._fit
+        a, b = self._env.fit()
         return ClockEstimate(
             offset_ns=self._y0 + round(a),
             skew_ppm=(b - 1.0) * 1e6,
             device_ref_ns=self._x0 or 0,
-            points=self._n,
-            hull_points=len(self._hx),
+            points=self._env.n,
+            hull_points=len(self._env.hx),
             segment=self.segment,
             last_delay_ns=round(self._last_delay),
         )
