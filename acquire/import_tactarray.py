@@ -20,8 +20,8 @@ Alignment (``align``):
   measured in windows along the recording and a clock rate error (ppm) is fitted when the
   windows agree. Dynamic time warping then checks the residual: the warping path between the
   aligned signals gives, at every active instant, how far the best match still is (median
-  and 95th percentile, in s and in mat frames). DTW uses ``dtaidistance`` when it is
-  installed and a banded DTW written here with numpy otherwise; the report says which.
+  and 95th percentile, in s and in mat frames). The cross-correlation, the drift fit and
+  DTW are :mod:`processing.align` and :mod:`processing.clockfit` (DTW: dtaidistance's C).
 
 Defects of the export (missing cells, short or long lines, unreadable times, times that do not
 increase, gaps in the frame index) are counted and reported, never silently dropped; an
@@ -262,53 +262,17 @@ def _zscore(v: np.ndarray) -> np.ndarray:
     return (v - v.mean()) / s if s > 0 else v * 0.0
 
 
-def _pearson_at(a: np.ndarray, b: np.ndarray, lag: int) -> float:
-    """Pearson correlation of ``a[j]`` and ``b[j - lag]`` over their overlap."""
-    lo, hi = max(0, lag), min(len(a), len(b) + lag)
-    if hi - lo < 3:
-        return 0.0
-    x, y = a[lo:hi], b[lo - lag:hi - lag]
-    sx, sy = x.std(), y.std()
-    return float(((x - x.mean()) * (y - y.mean())).mean() / (sx * sy)) if sx and sy else 0.0
-
-
-def _xcorr_peak(a: np.ndarray, b: np.ndarray, lags: np.ndarray) -> tuple[float, float]:
-    """Sub-sample lag L maximising the agreement of ``a[j]`` and ``b[j - L]`` over ``lags``.
-
-    Both are z-scored; the cross-correlation at each lag is normalised by the overlap, the
-    peak refined by a parabola through its neighbours. Returns (L, Pearson correlation at the
-    integer peak).
-    """
-    from scipy.signal import correlate
-
-    full = correlate(a, b, mode="full", method="fft")  # index i <-> lag i - (len(b) - 1)
-    overlap = correlate(np.ones(len(a)), np.ones(len(b)), mode="full", method="fft")
-    pos = lags + len(b) - 1
-    ok = (pos >= 0) & (pos < len(full))
-    pos = pos[ok]
-    if not len(pos):
-        return 0.0, 0.0
-    c = full[pos] / np.maximum(overlap[pos], 1.0)
-    i = int(np.argmax(c))
-    frac = 0.0
-    if 0 < i < len(c) - 1:
-        y0, y1, y2 = c[i - 1], c[i], c[i + 1]
-        den = y0 - 2 * y1 + y2
-        if den < 0:
-            frac = float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5))
-    best = int(lags[ok][i])
-    return float(best + frac), _pearson_at(a, b, best)
-
-
 def _runner_up(a: np.ndarray, b: np.ndarray, lags: np.ndarray, best: float,
                exclude: int) -> tuple[float, float]:
     """The best lag at least ``exclude`` samples from ``best``, and its Pearson correlation
     (an alignment is ambiguous when another offset agrees nearly as well)."""
+    from processing.align import pearson_at, xcorr_lag
+
     far = lags[np.abs(lags - best) > exclude]
     if not len(far):
         return 0.0, 0.0
-    lag, _ = _xcorr_peak(a, b, far)
-    return lag, _pearson_at(a, b, round(lag))
+    lag, _ = xcorr_lag(b, a, far)
+    return lag, pearson_at(b, a, round(lag))
 
 
 def align_signals(t_mat_s: np.ndarray, mat: np.ndarray, t_ref_s: np.ndarray, ref: np.ndarray,
@@ -346,6 +310,9 @@ def align_signals(t_mat_s: np.ndarray, mat: np.ndarray, t_ref_s: np.ndarray, ref
         a second away from the chosen one (``runner_up_offset_s``, ``runner_up_correlation``),
         the others the windows of the drift fit (``t_mat_s``, ``offset_s``, ``correlation``).
     """
+    from processing.align import xcorr_lag
+    from processing.clockfit import fit_drift as fit_offset_drift
+
     dt = 1.0 / grid_hz
     m0, mu = _uniform(t_mat_s, mat, dt)
     r0, ru = _uniform(t_ref_s, ref, dt)
@@ -354,7 +321,7 @@ def align_signals(t_mat_s: np.ndarray, mat: np.ndarray, t_ref_s: np.ndarray, ref
     lags = np.arange(-(len(b) - 1 - need), len(a) - need)
     if max_lag_s is not None:  # lag * dt: how much later the mat started than the reference
         lags = lags[np.abs(lags) * dt <= max_lag_s]
-    lag, corr = _xcorr_peak(a, b, lags)
+    lag, corr = xcorr_lag(b, a, lags)  # a[j] ~ b[j - lag]
     lag2, corr2 = _runner_up(a, b, lags, lag, int(grid_hz))
     offset = r0 - m0 + lag * dt
     windows: list[dict[str, float]] = [{"runner_up_offset_s": float(r0 - m0 + lag2 * dt),
@@ -379,8 +346,7 @@ def align_signals(t_mat_s: np.ndarray, mat: np.ndarray, t_ref_s: np.ndarray, ref
             ref_seg = ru[j0:j1]
             if ref_seg.std() == 0:
                 continue
-            lw, cw = _xcorr_peak(_zscore(ref_seg), _zscore(seg),
-                                 np.arange(0, 2 * search + 1))
+            lw, cw = xcorr_lag(_zscore(seg), _zscore(ref_seg), np.arange(0, 2 * search + 1))
             if cw < min_correlation:
                 continue
             local = r0 + (j0 + lw) * dt - (m0 + lo * dt)
@@ -391,42 +357,8 @@ def align_signals(t_mat_s: np.ndarray, mat: np.ndarray, t_ref_s: np.ndarray, ref
             tw = np.array([w_["t_mat_s"] for w_ in fit])
             ow = np.array([w_["offset_s"] for w_ in fit])
             ww = np.array([w_["correlation"] for w_ in fit])
-            ref_mat = float(np.average(tw, weights=ww))
-            slope, icpt = np.polyfit(tw - ref_mat, ow, 1, w=ww)
-            offset, skew_ppm = float(icpt), float(slope * 1e6)
+            offset, skew_ppm, ref_mat = fit_offset_drift(tw, ow, ww)
     return float(offset), skew_ppm, ref_mat, corr, windows
-
-
-def _dtw_path_numpy(a: np.ndarray, b: np.ndarray, window: int) -> list[tuple[int, int]]:
-    """Banded DTW path of two sequences (squared difference cost, as dtaidistance)."""
-    n, m = len(a), len(b)
-    w = max(window, abs(n - m))
-    cost = np.full((n + 1, 2 * w + 3), np.inf)  # cost[i, j - i + w + 1]
-    cost[0, w + 1] = 0.0
-    for i in range(1, n + 1):
-        jlo, jhi = max(1, i - w), min(m, i + w)
-        js = np.arange(jlo, jhi + 1)
-        c = (a[i - 1] - b[js - 1]) ** 2
-        k = js - i + w + 1
-        diag = cost[i - 1, k]          # (i-1, j-1)
-        up = cost[i - 1, k + 1]          # (i-1, j)
-        best = np.minimum(diag, up)
-        row = np.full(len(js), np.inf)
-        run = np.inf
-        for q in range(len(js)):  # (i, j-1) is sequential along the row
-            run = c[q] + min(best[q], run)
-            row[q] = run
-        cost[i, k] = row
-    # backtrack
-    i, j = n, m
-    path = [(i - 1, j - 1)]
-    while i > 1 or j > 1:
-        d = j - i + w + 1
-        options = [(cost[i - 1, d], i - 1, j - 1), (cost[i - 1, d + 1], i - 1, j),
-                   (cost[i, d - 1], i, j - 1)]
-        _, i, j = min(options, key=lambda o: o[0])
-        path.append((i - 1, j - 1))
-    return path[::-1]
 
 
 def dtw_residual(mat: np.ndarray, ref: np.ndarray, rate_hz: float, *, window_s: float = 0.5,
@@ -442,8 +374,8 @@ def dtw_residual(mat: np.ndarray, ref: np.ndarray, rate_hz: float, *, window_s: 
     window_s
         Sakoe-Chiba band: the largest residual considered, s.
     backend
-        ``dtaidistance`` (C), ``numpy`` (the banded DTW here) or ``auto`` (the first that
-        imports).
+        ``dtaidistance`` or ``auto``: :func:`processing.align.dtw` (dtaidistance's C
+        implementation); ``numpy`` is refused (the banded numpy copy was removed).
 
     Returns
     -------
@@ -453,28 +385,18 @@ def dtw_residual(mat: np.ndarray, ref: np.ndarray, rate_hz: float, *, window_s: 
         of its absolute value ``residual_p95_abs_s``, both also in frames of ``rate_hz``;
         ``samples`` used and ``window_s``.
     """
+    from processing.align import dtw
+
+    if backend == "numpy":
+        raise ValueError("the numpy DTW is gone: processing.align.dtw runs dtaidistance's C "
+                         "implementation (backend='dtaidistance' or 'auto')")
     a, b = _zscore(np.asarray(mat, float)), _zscore(np.asarray(ref, float))
     window = max(1, int(np.ceil(window_s * rate_hz)))
-    used = backend
-    path: list[tuple[int, int]]
-    if backend in {"auto", "dtaidistance"}:
-        try:
-            from dtaidistance import dtw as dtai
-
-            path = [(int(i), int(j)) for i, j in
-                    dtai.warping_path_fast(a.astype(np.double), b.astype(np.double),
-                                           window=window)]
-            used = "dtaidistance"
-        except ImportError:
-            if backend == "dtaidistance":
-                raise
-            used = "numpy"
-    if used == "numpy":
-        path = _dtw_path_numpy(a, b, window)
+    used = "dtaidistance"
+    al = dtw(a, b, window=window)
     lag = np.full(len(a), np.nan)
-    pa = np.array(path)
-    for i in np.unique(pa[:, 0]):
-        lag[i] = np.median(pa[pa[:, 0] == i, 1] - i)
+    off = al.offsets()
+    lag[: off.size] = off
     # where either signal moves: on flat stretches any warping matches equally well
     active = ((np.abs(np.gradient(a)) > 0.05) | (np.abs(np.gradient(b)) > 0.05)) \
         & ~np.isnan(lag)

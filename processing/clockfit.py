@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["EnvelopeFit", "LowerEnvelope", "fit_lower_envelope", "lower_hull"]
+__all__ = ["EnvelopeFit", "LowerEnvelope", "fit_drift", "fit_lower_envelope", "lower_hull"]
 
 
 @dataclass(frozen=True)
@@ -178,3 +178,32 @@ def fit_lower_envelope(x: np.ndarray, y: np.ndarray) -> EnvelopeFit:
     hx, hy = hx_all[idx], hy_all[idx]
     a, b = _support(hx, hy, float(xs.mean()))
     return EnvelopeFit(a, b, int(xs.size), int(idx.size))
+
+
+def fit_drift(t_s: np.ndarray, offset_s: np.ndarray,
+              weights: np.ndarray | None = None) -> tuple[float, float, float]:
+    """A clock's offset and rate error from offsets measured along a recording.
+
+    For offsets that scatter both ways around the truth (each one measured, e.g. by
+    cross-correlating a window of two signals), unlike arrival times, which only lag: a
+    weighted least-squares line ``offset(t) = offset_ref + skew_ppm 1e-6 (t - t_ref)``
+    about the weighted mean time ``t_ref``.
+
+    Returns
+    -------
+    tuple
+        ``(offset_ref_s, skew_ppm, t_ref_s)``.
+
+    Raises
+    ------
+    ValueError
+        With fewer than two offsets.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    o = np.asarray(offset_s, dtype=np.float64)
+    if t.size < 2:
+        raise ValueError(f"a drift needs at least two offsets, not {t.size}")
+    w = np.ones_like(t) if weights is None else np.asarray(weights, dtype=np.float64)
+    t_ref = float(np.average(t, weights=w))
+    slope, icpt = np.polyfit(t - t_ref, o, 1, w=w)
+    return float(icpt), float(slope * 1e6), t_ref

@@ -451,14 +451,6 @@ class _Raw:
     data: list[bytes] = field(default_factory=list)
     where: list[tuple[int, int, int]] = field(default_factory=list)
 
-    def add(self, lt: int, pt: int, seq: int, body: bytes,
-            where: tuple[int, int, int]) -> None:
-        self.log.append(lt)
-        self.pub.append(pt)
-        self.seq.append(seq)
-        self.data.append(body)
-        self.where.append(where)
-
     def sort(self) -> None:
         """Put the messages in log-time order (stable), if they are not."""
         lt = self.log
@@ -468,13 +460,14 @@ class _Raw:
         self.log = [lt[i] for i in order]
         self.pub = [self.pub[i] for i in order]
         self.seq = [self.seq[i] for i in order]
-        self.data = [self.data[i] for i in order]
+        if self.data:
+            self.data = [self.data[i] for i in order]
         if self.where:
             self.where = [self.where[i] for i in order]
 
 
 def _collect(data: bytes, k: int, out: dict[int, _Raw], lo: int, hi: int,
-             want_where: bool) -> None:
+             want: str) -> None:
     """Append the messages of chunk ``k`` (decompressed ``data``) to ``out`` by channel."""
     unpack = _MSG_HEAD.unpack_from
     head = _HEAD.unpack_from
@@ -492,11 +485,11 @@ def _collect(data: bytes, k: int, out: dict[int, _Raw], lo: int, hi: int,
         raw.log.append(lt)
         raw.pub.append(pt)
         raw.seq.append(seq)
-        if want_where:  # images: keep where the payload is, not the payload
+        if want == "data":
+            raw.data.append(data[s + 22:pos])
+        elif want == "where":  # images: keep where the payload is, not the payload
             raw.data.append(b"")
             raw.where.append((k, s + 22, pos))
-        else:
-            raw.data.append(data[s + 22:pos])
 
 
 # -- the session ----------------------------------------------------------------------------
@@ -641,8 +634,11 @@ class Session:
         return data
 
     def _messages(self, cids: set[int], start_ns: int | None, end_ns: int | None,
-                  want_where: bool = False) -> dict[int, _Raw]:
-        """Raw messages of some channels in [start_ns, end_ns), by log time, per channel."""
+                  want: str = "data") -> dict[int, _Raw]:
+        """Raw messages of some channels in [start_ns, end_ns), by log time, per channel.
+
+        ``want``: ``data`` (payloads), ``where`` (where each payload is) or ``times``.
+        """
         out: dict[int, _Raw] = {c: _Raw() for c in cids}
         lo = -1 if start_ns is None else start_ns
         hi = 1 << 64 if end_ns is None else end_ns
@@ -657,12 +653,18 @@ class Session:
                     self.damaged.append(note)
                     log.warning("%s: %s", self.path, note)
                 continue
-            _collect(data, k, out, lo, hi, want_where)
+            _collect(data, k, out, lo, hi, want)
         for cid in cids:
             raw = out[cid]
             for lt, pt, seq, body in self._loose.get(cid, []):
                 if lo <= lt < hi:
-                    raw.add(lt, pt, seq, body, (-1, 0, 0))
+                    raw.log.append(lt)
+                    raw.pub.append(pt)
+                    raw.seq.append(seq)
+                    if want != "times":
+                        raw.data.append(body)
+                    if want == "where":
+                        raw.where.append((-1, 0, 0))
         for raw in out.values():
             raw.sort()
         return out
@@ -710,7 +712,7 @@ class Session:
         sch = self._schemas.get(ch.schema_id)
         name = sch.name if sch else ""
         image = name in IMAGE_SCHEMAS and ch.message_encoding == "protobuf"
-        raw = self._messages({ch.id}, start_ns, end_ns, want_where=image)[ch.id]
+        raw = self._messages({ch.id}, start_ns, end_ns, "where" if image else "data")[ch.id]
         frames = None
         if image:
             assert sch is not None
@@ -745,6 +747,19 @@ class Session:
                       units if isinstance(units, dict) else {},
                       float(nominal) if nominal else None, meta.get(CH_FRAME_ID, ""),
                       meta.get(CH_DEVICE, ""), meta, frames)
+
+    def times(self, topic: str, *, start_ns: int | None = None,
+              end_ns: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(log_time_ns, publish_time_ns, sequence)`` of a topic without decoding payloads
+        (int64 arrays in log-time order): what the clock refit needs."""
+        ch = self.channel(topic)
+        raw = self._messages({ch.id}, start_ns, end_ns, "times")[ch.id]
+        return (np.array(raw.log, dtype=np.int64), np.array(raw.pub, dtype=np.int64),
+                np.array(raw.seq, dtype=np.int64))
+
+    def channel_metadata(self, topic: str) -> dict[str, str]:
+        """The channel metadata of a topic (device, plugin, nominal rate, units, frame)."""
+        return dict(self.channel(topic).metadata)
 
     def _payload_at(self, where: tuple[int, int, int], loose: bytes) -> bytes:
         k, s, e = where

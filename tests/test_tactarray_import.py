@@ -260,7 +260,7 @@ def test_bad_requests_are_refused_before_anything_is_written(recorded: Recorded,
     assert not (tmp_path / "p.mcap").exists() and not (tmp_path / "q.mcap").exists()
 
 
-@pytest.mark.parametrize("backend", ["numpy", "dtaidistance"])
+@pytest.mark.parametrize("backend", ["dtaidistance"])
 def test_dtw_residual_measures_a_left_over_shift(backend: str) -> None:
     if backend == "dtaidistance":
         pytest.importorskip("dtaidistance")

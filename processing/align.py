@@ -1,0 +1,209 @@
+"""Aligning two signals: dynamic time warping and the lag by cross-correlation.
+
+Use these *after* the clock correction (:mod:`processing.sync`), as a residual or lag check
+between instruments, not in place of it.
+
+- :func:`dtw` wraps dtaidistance's C implementation (exact, optionally banded with a
+  Sakoe-Chiba window and psi-relaxed ends; not an approximation like fastdtw). The distance
+  is dtaidistance's: the square root of the sum of squared differences along the optimal
+  path, ``sqrt(sum((a[i] - b[j])**2))``, not the sum of absolute differences of some other
+  libraries (dtw-python's ``symmetric2``) and not normalised by the path length.
+- :func:`lag` finds how much one signal is delayed against another by the normalised
+  cross-correlation (FFT), refined to a fraction of a sample; :func:`xcorr_lag` is the same
+  over given candidate lags.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Alignment", "Lag", "dtw", "lag", "pearson_at", "xcorr_lag", "zscore"]
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """The optimal warping of ``a`` onto ``b``.
+
+    Attributes
+    ----------
+    path
+        ``(K, 2)`` int array of matched indices ``(i, j)``: ``a[i]`` with ``b[j]``, both
+        non-decreasing from ``(0, 0)`` to the ends (or to the psi-relaxed ends).
+    distance
+        dtaidistance's DTW distance: ``sqrt`` of the summed squared differences along the
+        path (units of the signals).
+    pairs
+        ``(K, 2)`` float array: the matched values ``(a[i], b[j])``.
+    """
+
+    path: np.ndarray
+    distance: float
+    pairs: np.ndarray
+
+    def offsets(self) -> np.ndarray:
+        """Per index ``i`` of ``a``, the median ``j - i`` it is matched with (samples; a
+        positive value: ``b`` shows ``a[i]`` later)."""
+        i, j = self.path[:, 0], self.path[:, 1]
+        n = int(i.max()) + 1 if i.size else 0
+        out = np.full(n, np.nan)
+        order = np.argsort(i, kind="stable")
+        i, d = i[order], (j - i)[order]
+        starts = np.flatnonzero(np.r_[True, np.diff(i) != 0])
+        ends = np.r_[starts[1:], i.size]
+        for s, e in zip(starts, ends, strict=True):
+            out[i[s]] = np.median(d[s:e])
+        return out
+
+
+def _c_args(a: np.ndarray, b: np.ndarray, window: int | None,
+            psi: int | tuple[int, int, int, int] | None) -> tuple[np.ndarray, np.ndarray,
+                                                                  dict[str, object]]:
+    x = np.ascontiguousarray(a, dtype=np.double)
+    y = np.ascontiguousarray(b, dtype=np.double)
+    if x.ndim != 1 or y.ndim != 1:
+        raise ValueError(f"dtw takes two 1-D series, not shapes {x.shape} and {y.shape}")
+    if x.size == 0 or y.size == 0:
+        raise ValueError("dtw needs two non-empty series")
+    kw: dict[str, object] = {}
+    if window is not None:
+        kw["window"] = int(window)
+    if psi is not None:
+        kw["psi"] = psi
+    return x, y, kw
+
+
+def dtw(a: np.ndarray, b: np.ndarray, *, window: int | None = None,
+        psi: int | tuple[int, int, int, int] | None = None) -> Alignment:
+    """Exact DTW of two 1-D series with dtaidistance's C implementation.
+
+    Parameters
+    ----------
+    a, b
+        The series (any lengths).
+    window
+        Sakoe-Chiba band as dtaidistance defines it: only shifts smaller than this number of
+        samples from the diagonal are allowed (None: unconstrained).
+    psi
+        Psi-relaxation: this many samples at the start and end of either series may be left
+        unmatched at no cost (an int, or dtaidistance's ``(a_start, a_end, b_start, b_end)``).
+
+    Returns
+    -------
+    Alignment
+        The warping path, dtaidistance's distance (``sqrt`` of summed squared differences
+        along the path) and the matched pairs. The path matrix is ``len(a) x len(b)``
+        doubles: split long series (or use a ``window``) beyond a few tens of thousands.
+
+    Raises
+    ------
+    ValueError
+        For empty or multi-dimensional series.
+    """
+    from dtaidistance import dtw as dtai
+
+    x, y, kw = _c_args(a, b, window, psi)
+    path, dist = dtai.warping_path_fast(x, y, include_distance=True, **kw)
+    p = np.asarray(path, dtype=np.int64).reshape(-1, 2)
+    return Alignment(p, float(dist), np.column_stack([x[p[:, 0]], y[p[:, 1]]]))
+
+
+def zscore(v: np.ndarray) -> np.ndarray:
+    """``(v - mean) / std`` (zeros for a constant series)."""
+    x = np.asarray(v, dtype=np.float64)
+    s = x.std()
+    return (x - x.mean()) / s if s > 0 else x * 0.0
+
+
+def pearson_at(x: np.ndarray, y: np.ndarray, lag_samples: int) -> float:
+    """Pearson correlation of ``y[j]`` and ``x[j - lag_samples]`` over their overlap."""
+    lo, hi = max(0, lag_samples), min(len(y), len(x) + lag_samples)
+    if hi - lo < 3:
+        return 0.0
+    u, v = y[lo:hi], x[lo - lag_samples:hi - lag_samples]
+    su, sv = u.std(), v.std()
+    return float(((u - u.mean()) * (v - v.mean())).mean() / (su * sv)) if su and sv else 0.0
+
+
+def xcorr_lag(x: np.ndarray, y: np.ndarray, lags: np.ndarray) -> tuple[float, float]:
+    """The lag ``L`` (samples, sub-sample) among ``lags`` at which ``y[j]`` best matches
+    ``x[j - L]`` (``y`` is ``x`` delayed by ``L``).
+
+    The cross-correlation (FFT) at each lag is normalised by the overlap, its peak refined
+    by a parabola through the neighbours. Give z-scored series. Returns ``(L, Pearson r at
+    the integer peak)``; ``(0, 0)`` when no lag is possible.
+    """
+    from scipy.signal import correlate
+
+    full = correlate(y, x, mode="full", method="fft")  # index i <-> lag i - (len(x) - 1)
+    overlap = correlate(np.ones(len(y)), np.ones(len(x)), mode="full", method="fft")
+    lags = np.asarray(lags, dtype=np.int64)
+    pos = lags + len(x) - 1
+    ok = (pos >= 0) & (pos < len(full))
+    pos = pos[ok]
+    if not len(pos):
+        return 0.0, 0.0
+    c = full[pos] / np.maximum(overlap[pos], 1.0)
+    i = int(np.argmax(c))
+    frac = 0.0
+    if 0 < i < len(c) - 1:
+        y0, y1, y2 = c[i - 1], c[i], c[i + 1]
+        den = y0 - 2 * y1 + y2
+        if den < 0:
+            frac = float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5))
+    best = int(lags[ok][i])
+    return float(best + frac), pearson_at(x, y, best)
+
+
+@dataclass(frozen=True)
+class Lag:
+    """How much ``b`` is delayed against ``a``.
+
+    Attributes
+    ----------
+    lag_s
+        ``b(t) ~ a(t - lag_s)``: positive when ``b`` shows things later, s.
+    lag_samples
+        The same in samples (sub-sample).
+    correlation
+        Pearson r of the two at the integer lag.
+    """
+
+    lag_s: float
+    lag_samples: float
+    correlation: float
+
+
+def lag(a: np.ndarray, b: np.ndarray, rate_hz: float, max_lag_s: float | None = None, *,
+        min_overlap: float = 0.5) -> Lag:
+    """The delay of ``b`` against ``a`` (both on the same regular grid) by cross-correlation.
+
+    Parameters
+    ----------
+    a, b
+        Series sampled at ``rate_hz`` on the same time base (NaNs are not allowed: resample
+        gap-free stretches).
+    rate_hz
+        Their sampling rate, Hz.
+    max_lag_s
+        Largest delay searched either way, s (None: any that leaves ``min_overlap``).
+    min_overlap
+        Smallest overlap accepted, as a fraction of the shorter series.
+
+    Raises
+    ------
+    ValueError
+        When a series has NaNs or is shorter than 3 samples.
+    """
+    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if x.size < 3 or y.size < 3:
+        raise ValueError(f"lag needs at least 3 samples each ({x.size} and {y.size})")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise ValueError("lag: the series have NaNs; cross-correlate gap-free stretches")
+    need = int(min_overlap * min(x.size, y.size))
+    lags = np.arange(-(x.size - 1 - need), y.size - need)
+    if max_lag_s is not None:
+        lags = lags[np.abs(lags) <= max_lag_s * rate_hz]
+    k, r = xcorr_lag(zscore(x), zscore(y), lags)
+    return Lag(k / rate_hz, k, r)
