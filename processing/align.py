@@ -15,14 +15,15 @@ between instruments, not in place of it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 
 __all__ = ["Alignment", "Lag", "dtw", "lag", "pearson_at", "xcorr_lag", "zscore"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Alignment:
     """The optimal warping of ``a`` onto ``b``.
 
@@ -34,13 +35,19 @@ class Alignment:
     distance
         dtaidistance's DTW distance: ``sqrt`` of the summed squared differences along the
         path (units of the signals).
-    pairs
-        ``(K, 2)`` float array: the matched values ``(a[i], b[j])``.
+    a, b
+        The two series as aligned (float64).
     """
 
     path: np.ndarray
     distance: float
-    pairs: np.ndarray
+    a: np.ndarray = field(repr=False)
+    b: np.ndarray = field(repr=False)
+
+    @property
+    def pairs(self) -> np.ndarray:
+        """``(K, 2)`` float array: the matched values ``(a[i], b[j])`` along the path."""
+        return np.column_stack([self.a[self.path[:, 0]], self.b[self.path[:, 1]]])
 
     def offsets(self) -> np.ndarray:
         """Per index ``i`` of ``a``, the median ``j - i`` it is matched with (samples; a
@@ -105,8 +112,8 @@ def dtw(a: np.ndarray, b: np.ndarray, *, window: int | None = None,
 
     x, y, kw = _c_args(a, b, window, psi)
     path, dist = dtai.warping_path_fast(x, y, include_distance=True, **kw)
-    p = np.asarray(path, dtype=np.int64).reshape(-1, 2)
-    return Alignment(p, float(dist), np.column_stack([x[p[:, 0]], y[p[:, 1]]]))
+    p = np.fromiter(chain.from_iterable(path), dtype=np.int64, count=2 * len(path))
+    return Alignment(p.reshape(-1, 2), float(dist), x, y)
 
 
 def zscore(v: np.ndarray) -> np.ndarray:

@@ -110,7 +110,7 @@ def _segment(t_rel_ns: np.ndarray, xs: np.ndarray, ref_rel: np.ndarray, out: np.
         j = np.where(np.abs(ts[j - 1] - r) <= np.abs(ts[j] - r), j - 1, j)
         out[lo:hi] = xs[j]
         return
-    if ref_rate_hz > 0:
+    if ref_rate_hz > 0 and ts[-1] > ts[0]:
         fs = 1e9 * (n - 1) / (ts[-1] - ts[0])
         fc = cutoff_hz(ref_rate_hz)
         if fs > 2.5 * fc:

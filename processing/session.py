@@ -31,7 +31,7 @@ import json
 import logging
 import struct
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -61,6 +61,11 @@ from processing.load import (
 
 log = logging.getLogger(__name__)
 
+try:  # several times faster than json on the many small messages of a serial instrument
+    from orjson import loads as _loads
+except ImportError:  # pragma: no cover - orjson is a dependency; json gives the same dicts
+    _loads = json.loads  # type: ignore[assignment]
+
 __all__ = ["IMAGE_SCHEMAS", "Session", "SessionError", "Stream", "Trial", "open_session"]
 
 #: Schemas whose payloads are images: read lazily.
@@ -84,6 +89,10 @@ class _ChunkRef:
     start_ns: int
     end_ns: int
     channels: frozenset[int]
+    #: File offsets of the chunk's MessageIndex records by channel (finalized files).
+    message_index: dict[int, int] = field(default_factory=dict)
+    #: Record offsets inside the decompressed chunk by channel (found while indexing).
+    records: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -233,14 +242,6 @@ class Stream:
 # -- payloads to rows -----------------------------------------------------------------------
 
 
-def _flatten(doc: dict[str, Any], prefix: str, out: dict[str, Any]) -> None:
-    for k, v in doc.items():
-        if isinstance(v, dict):
-            _flatten(v, f"{prefix}{k}.", out)
-        else:
-            out[prefix + k] = v
-
-
 def _proto_dict(msg: Any) -> dict[str, Any]:
     """A protobuf message as a dict; Timestamps and Durations as int ns, bytes kept."""
     out: dict[str, Any] = {}
@@ -299,25 +300,52 @@ def _column(values: list[Any]) -> np.ndarray:
     return out
 
 
-def _columns(rows: list[dict[str, Any]]) -> dict[str, np.ndarray]:
-    keys: dict[str, None] = {}
-    for r in rows[:1]:
-        keys.update(dict.fromkeys(r))
-    if any(r.keys() != rows[0].keys() for r in rows[1:]):
-        for r in rows:
-            keys.update(dict.fromkeys(r))
-    return {k: _column([r.get(k) for r in rows]) for k in keys}
+def _add_columns(name: str, values: list[Any], out: dict[str, np.ndarray]) -> None:
+    """Add one field's column; a field of objects becomes one column per member, named
+    with dots (``pose.position.x``)."""
+    first = next((v for v in values if v is not None), None)
+    if not isinstance(first, dict):
+        out[name] = _column(values)
+        return
+    keys: dict[str, None] = dict.fromkeys(first)
+    k0 = first.keys()
+    try:  # the common case, every value an object with the same members, checked in C
+        uniform = all(map(k0.__eq__, map(dict.keys, values)))
+    except TypeError:  # a None or a non-object among them
+        uniform = False
+    if not uniform:
+        for v in values:
+            if isinstance(v, dict):
+                keys.update(dict.fromkeys(v))
+        for k in keys:
+            _add_columns(f"{name}.{k}", [v.get(k) if isinstance(v, dict) else None
+                                         for v in values], out)
+        return
+    for k in keys:
+        _add_columns(f"{name}.{k}", [v[k] for v in values], out)
 
 
-def _ts_ns(value: Any) -> int | None:
-    if isinstance(value, dict):
-        try:
-            return int(value["sec"]) * 1_000_000_000 + int(value.get("nsec", 0))
-        except (KeyError, TypeError, ValueError):
-            return None
-    if isinstance(value, int) and not isinstance(value, bool):
-        return value
-    return None
+def _table(rows: list[dict[str, Any]], log_ns: np.ndarray) -> tuple[np.ndarray,
+                                                                    dict[str, np.ndarray]]:
+    """``(t_ns, columns)`` of decoded payloads, built column by column.
+
+    ``t_ns`` comes from the payloads' ``timestamp`` (``{sec, nsec}`` in JSON, ns from
+    protobuf); the arrival times when a payload has none.
+    """
+    if not rows:
+        return log_ns.copy(), {}
+    cols: dict[str, np.ndarray] = {}
+    _add_columns("", rows, cols)
+    cols = {k[1:]: v for k, v in cols.items()}  # drop the leading dot
+    t_ns = None
+    sec, nsec = cols.pop("timestamp.sec", None), cols.pop("timestamp.nsec", None)
+    if sec is not None and sec.dtype.kind in "iu":
+        ns = nsec if nsec is not None and nsec.dtype.kind in "iu" else 0
+        t_ns = sec.astype(np.int64) * 1_000_000_000 + ns
+    stamp = cols.pop("timestamp", None)
+    if t_ns is None and stamp is not None and stamp.dtype.kind in "iu":
+        t_ns = stamp.astype(np.int64)
+    return (t_ns if t_ns is not None else log_ns.copy()), cols
 
 
 # -- lazy images ----------------------------------------------------------------------------
@@ -445,51 +473,77 @@ def _raw_image_array(msg: Any) -> np.ndarray:
 class _Raw:
     """Raw messages of one channel: times, sequence numbers, payloads, where they are."""
 
-    log: list[int] = field(default_factory=list)
-    pub: list[int] = field(default_factory=list)
-    seq: list[int] = field(default_factory=list)
-    data: list[bytes] = field(default_factory=list)
+    log: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    pub: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    seq: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    data: list[Any] = field(default_factory=list)
     where: list[tuple[int, int, int]] = field(default_factory=list)
+    _parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
 
-    def sort(self) -> None:
-        """Put the messages in log-time order (stable), if they are not."""
-        lt = self.log
-        if all(lt[i] <= lt[i + 1] for i in range(len(lt) - 1)):
-            return
-        order = sorted(range(len(lt)), key=lt.__getitem__)
-        self.log = [lt[i] for i in order]
-        self.pub = [self.pub[i] for i in order]
-        self.seq = [self.seq[i] for i in order]
-        if self.data:
-            self.data = [self.data[i] for i in order]
-        if self.where:
-            self.where = [self.where[i] for i in order]
+    def add(self, log: np.ndarray, pub: np.ndarray, seq: np.ndarray) -> None:
+        self._parts.append((log, pub, seq))
+
+    def finish(self) -> None:
+        """Join the parts and put the messages in log-time order (stable)."""
+        if self._parts:
+            self.log = np.concatenate([p[0] for p in self._parts]).astype(np.int64)
+            self.pub = np.concatenate([p[1] for p in self._parts]).astype(np.int64)
+            self.seq = np.concatenate([p[2] for p in self._parts]).astype(np.int64)
+            self._parts = []
+        if self.log.size > 1 and bool(np.any(np.diff(self.log) < 0)):
+            order = np.argsort(self.log, kind="stable")
+            self.log, self.pub, self.seq = self.log[order], self.pub[order], self.seq[order]
+            idx = order.tolist()
+            if self.data:
+                self.data = [self.data[i] for i in idx]
+            if self.where:
+                self.where = [self.where[i] for i in idx]
 
 
-def _collect(data: bytes, k: int, out: dict[int, _Raw], lo: int, hi: int,
-             want: str) -> None:
-    """Append the messages of chunk ``k`` (decompressed ``data``) to ``out`` by channel."""
+def _field(buf: np.ndarray, offs: np.ndarray, at: int, size: int) -> np.ndarray:
+    """Little-endian unsigned ints of ``size`` bytes at ``offs + at`` (vectorised)."""
+    idx = offs[:, None] + np.arange(at, at + size)
+    return np.ascontiguousarray(buf[idx]).view(f"<u{size}").ravel()
+
+
+def _record_offsets(data: bytes) -> dict[int, list[int]]:
+    """Offsets of the message records of a decompressed chunk, by channel (a chunk without
+    a usable message index)."""
     unpack = _MSG_HEAD.unpack_from
     head = _HEAD.unpack_from
+    out: dict[int, list[int]] = {}
     pos, n = 0, len(data)
     while pos + 9 <= n:
         op, length = head(data, pos)
-        s = pos + 9
-        pos = s + length
-        if op != _MSG_OP:
-            continue
-        cid, seq, lt, pt = unpack(data, s)
-        raw = out.get(cid)
-        if raw is None or lt < lo or lt >= hi:
-            continue
-        raw.log.append(lt)
-        raw.pub.append(pt)
-        raw.seq.append(seq)
-        if want == "data":
-            raw.data.append(data[s + 22:pos])
-        elif want == "where":  # images: keep where the payload is, not the payload
-            raw.data.append(b"")
-            raw.where.append((k, s + 22, pos))
+        if op == _MSG_OP and length >= 22:
+            out.setdefault(unpack(data, pos + 9)[0], []).append(pos)
+        pos += 9 + length
+    return out
+
+
+def _gather(data: bytes, k: int, offs: np.ndarray, raw: _Raw, lo: int, hi: int,
+            want: str) -> None:
+    """Append the messages at record offsets ``offs`` of chunk ``k`` to ``raw``."""
+    if offs.size == 0:
+        return
+    buf = np.frombuffer(data, np.uint8)
+    o = np.sort(offs.astype(np.int64))
+    length = _field(buf, o, 1, 8).astype(np.int64)
+    log = _field(buf, o, 15, 8).astype(np.int64)
+    keep = (log >= lo) & (log < hi)
+    if not keep.all():
+        o, length, log = o[keep], length[keep], log[keep]
+    raw.add(log, _field(buf, o, 23, 8).astype(np.int64), _field(buf, o, 11, 4))
+    if want == "times":
+        return
+    starts = (o + 31).tolist()
+    ends = (o + 9 + length).tolist()
+    if want == "data":
+        view = memoryview(data)
+        raw.data.extend([view[a:b] for a, b in zip(starts, ends, strict=True)])
+    else:  # images: where the payload is, not the payload
+        raw.data.extend([b""] * len(starts))
+        raw.where.extend([(k, a, b) for a, b in zip(starts, ends, strict=True)])
 
 
 # -- the session ----------------------------------------------------------------------------
@@ -520,6 +574,7 @@ class Session:
         self._chunks: list[_ChunkRef] = []
         self._loose: dict[int, list[tuple[int, int, int, bytes]]] = {}
         self._cache: tuple[int, bytes] | None = None
+        self._validated: set[int] = set()
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: list[str] = []
         self.damaged: list[str] = []
@@ -555,7 +610,8 @@ class Session:
         self.statistics = summary.statistics
         self._chunks = [
             _ChunkRef(ci.chunk_start_offset, ci.chunk_length, ci.message_start_time,
-                      ci.message_end_time, frozenset(ci.message_index_offsets))
+                      ci.message_end_time, frozenset(ci.message_index_offsets),
+                      dict(ci.message_index_offsets))
             for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)]
         self.finalized = True
         return True
@@ -579,16 +635,18 @@ class Session:
         if op == Opcode.CHUNK:
             try:
                 start, end, data = chunk_payload(body)
-                chans = set()
+                offs: dict[int, list[int]] = {}
                 for iop, s, e in inner_records(data):
                     if iop == _MSG_OP:
-                        chans.add(_MSG_HEAD.unpack_from(data, s)[0])
+                        offs.setdefault(_MSG_HEAD.unpack_from(data, s)[0], []).append(s - 9)
                     elif iop in {Opcode.SCHEMA, Opcode.CHANNEL}:
                         self._register(_record(iop, memoryview(data)[s:e]))
             except ChunkError as err:
                 state.damaged.append(f"byte {pos}: chunk skipped: {err}")
                 return
-            self._chunks.append(_ChunkRef(pos, 9 + len(body), start, end, frozenset(chans)))
+            self._chunks.append(_ChunkRef(
+                pos, 9 + len(body), start, end, frozenset(offs), {},
+                {c: np.array(v, dtype=np.int64) for c, v in offs.items()}))
         elif op == Opcode.MESSAGE:
             cid, seq, lt, pt = _MSG_HEAD.unpack_from(body, 0)
             self._loose.setdefault(cid, []).append((lt, pt, seq, bytes(body[22:])))
@@ -629,9 +687,44 @@ class Session:
         if len(raw) < 9 or raw[0] != Opcode.CHUNK:
             raise ChunkError(f"{self.path}: no chunk at byte {ref.offset} where the index "
                              f"says one is (opcode {raw[:1].hex() or 'none'})")
-        _, _, data = chunk_payload(raw[9:])
+        _, _, data = chunk_payload(raw[9:], validate_crc=k not in self._validated)
+        self._validated.add(k)  # a chunk's CRC is checked once per Session
         self._cache = (k, data)
         return data
+
+    def _offsets(self, k: int, cid: int, data: bytes) -> np.ndarray:
+        """Record offsets of channel ``cid`` in chunk ``k``: from the file's message index
+        (checked against the chunk), else by walking the chunk's records."""
+        ref = self._chunks[k]
+        if cid in ref.records:
+            return ref.records[cid]
+        at = ref.message_index.get(cid)
+        if at is not None:
+            try:
+                offs = self._read_message_index(at, cid)
+                buf = np.frombuffer(data, np.uint8)
+                if offs.size and int(offs.max()) + 31 <= len(data) and \
+                        bool(np.all(buf[offs] == _MSG_OP)) and \
+                        bool(np.all(_field(buf, offs, 9, 2) == cid)):
+                    return offs
+            except (OSError, ValueError, struct.error):
+                pass
+            log.debug("%s: message index of chunk %d unusable; walking it", self.path, k)
+        found = _record_offsets(data)
+        return np.array(found.get(cid, []), dtype=np.int64)
+
+    def _read_message_index(self, at: int, cid: int) -> np.ndarray:
+        with open(self.path, "rb") as f:
+            f.seek(at)
+            head = f.read(9)
+            op, length = _HEAD.unpack(head)
+            body = f.read(length)
+        if op != Opcode.MESSAGE_INDEX or len(body) < 6 or \
+                struct.unpack_from("<H", body, 0)[0] != cid:
+            raise ValueError(f"no message index of channel {cid} at byte {at}")
+        n = struct.unpack_from("<I", body, 2)[0]
+        pairs = np.frombuffer(body, dtype="<u8", count=n // 8, offset=6).reshape(-1, 2)
+        return pairs[:, 1].astype(np.int64)
 
     def _messages(self, cids: set[int], start_ns: int | None, end_ns: int | None,
                   want: str = "data") -> dict[int, _Raw]:
@@ -641,9 +734,10 @@ class Session:
         """
         out: dict[int, _Raw] = {c: _Raw() for c in cids}
         lo = -1 if start_ns is None else start_ns
-        hi = 1 << 64 if end_ns is None else end_ns
+        hi = (1 << 63) - 1 if end_ns is None else end_ns
         for k, ref in enumerate(self._chunks):
-            if not (ref.channels & cids) or ref.end_ns < lo or ref.start_ns >= hi:
+            here = ref.channels & cids
+            if not here or ref.end_ns < lo or ref.start_ns >= hi:
                 continue
             try:
                 data = self._chunk_data(k)
@@ -653,20 +747,21 @@ class Session:
                     self.damaged.append(note)
                     log.warning("%s: %s", self.path, note)
                 continue
-            _collect(data, k, out, lo, hi, want)
+            for cid in here:
+                _gather(data, k, self._offsets(k, cid, data), out[cid], lo, hi, want)
         for cid in cids:
             raw = out[cid]
-            for lt, pt, seq, body in self._loose.get(cid, []):
-                if lo <= lt < hi:
-                    raw.log.append(lt)
-                    raw.pub.append(pt)
-                    raw.seq.append(seq)
-                    if want != "times":
-                        raw.data.append(body)
-                    if want == "where":
-                        raw.where.append((-1, 0, 0))
+            loose = [m for m in self._loose.get(cid, []) if lo <= m[0] < hi]
+            if loose:
+                raw.add(np.array([m[0] for m in loose], dtype=np.int64),
+                        np.array([m[1] for m in loose], dtype=np.int64),
+                        np.array([m[2] for m in loose], dtype=np.int64))
+                if want != "times":
+                    raw.data.extend(m[3] for m in loose)
+                if want == "where":
+                    raw.where.extend((-1, 0, 0) for _ in loose)
         for raw in out.values():
-            raw.sort()
+            raw.finish()
         return out
 
     # -- public ------------------------------------------------------------------------
@@ -721,29 +816,14 @@ class Session:
             frames = _FrameIndex(self, sch, raw.where, topic, raw.data)
         else:
             rows = self._decode_rows(ch, sch, raw.data)
-        lt, pt, seq = raw.log, raw.pub, raw.seq
-        log_ns = np.array(lt, dtype=np.int64)
-        t_list = [_ts_ns(r.pop("timestamp", None)) for r in rows]
-        if rows and any(t is None for t in t_list):
-            t_ns = log_ns.copy()
-        else:
-            t_ns = np.array(t_list, dtype=np.int64)
-        flat_rows = []
-        for r in rows:
-            if any(isinstance(v, dict) for v in r.values()):
-                out: dict[str, Any] = {}
-                _flatten(r, "", out)
-                flat_rows.append(out)
-            else:
-                flat_rows.append(r)
+        t_ns, cols = _table(rows, raw.log)
         meta = dict(ch.metadata)
         try:
             units = json.loads(meta.get(CH_UNITS, "") or "{}")
         except ValueError:
             units = {}
         nominal = meta.get(CH_NOMINAL_RATE_HZ, "")
-        return Stream(topic, name, t_ns, log_ns, np.array(pt, dtype=np.int64),
-                      np.array(seq, dtype=np.int64), _columns(flat_rows) if flat_rows else {},
+        return Stream(topic, name, t_ns, raw.log, raw.pub, raw.seq, cols,
                       units if isinstance(units, dict) else {},
                       float(nominal) if nominal else None, meta.get(CH_FRAME_ID, ""),
                       meta.get(CH_DEVICE, ""), meta, frames)
@@ -754,8 +834,7 @@ class Session:
         (int64 arrays in log-time order): what the clock refit needs."""
         ch = self.channel(topic)
         raw = self._messages({ch.id}, start_ns, end_ns, "times")[ch.id]
-        return (np.array(raw.log, dtype=np.int64), np.array(raw.pub, dtype=np.int64),
-                np.array(raw.seq, dtype=np.int64))
+        return raw.log, raw.pub, raw.seq
 
     def channel_metadata(self, topic: str) -> dict[str, str]:
         """The channel metadata of a topic (device, plugin, nominal rate, units, frame)."""
@@ -773,18 +852,18 @@ class Session:
             if not datas:
                 return []
             try:
-                docs = json.loads(b"[" + b",".join(datas) + b"]")
+                docs = _loads(b"[" + b",".join(datas) + b"]")
             except ValueError:
                 docs = [self._json_or_none(d) for d in datas]
             return [d if isinstance(d, dict) else {"value": d} for d in docs]
         if ch.message_encoding == "protobuf" and sch is not None:
             dec = decoder_for(sch)
-            return [_proto_dict(dec(d)) for d in datas]
+            return [_proto_dict(dec(bytes(d))) for d in datas]
         return [{"data": bytes(d)} for d in datas]
 
     def _json_or_none(self, data: bytes) -> Any:
         try:
-            return json.loads(data)
+            return _loads(bytes(data))
         except ValueError:
             log.warning("%s: a JSON message does not parse; kept as None", self.path)
             return {}
@@ -792,16 +871,34 @@ class Session:
     def messages(self, topic: str, *, start_ns: int | None = None,
                  end_ns: int | None = None) -> Iterator[tuple[int, Any]]:
         """``(log_time_ns, decoded payload)`` of a topic in log-time order."""
-        ch = self.channel(topic)
-        sch = self._schemas.get(ch.schema_id)
-        raw = self._messages({ch.id}, start_ns, end_ns)[ch.id]
-        for t, d in zip(raw.log, raw.data, strict=True):
+        yield from self.messages_of([topic], start_ns=start_ns, end_ns=end_ns)[topic]
+
+    def messages_of(self, topics: Iterable[str], *, start_ns: int | None = None,
+                    end_ns: int | None = None) -> dict[str, list[tuple[int, Any]]]:
+        """``(log_time_ns, decoded payload)`` of several topics, read in one pass."""
+        chans = {t: self.channel(t) for t in topics}
+        raws = self._messages({c.id for c in chans.values()}, start_ns, end_ns)
+        out: dict[str, list[tuple[int, Any]]] = {}
+        for topic, ch in chans.items():
+            sch = self._schemas.get(ch.schema_id)
+            raw = raws[ch.id]
             if ch.message_encoding == "json":
-                yield t, json.loads(d)
+                dec: Any = _loads
             elif ch.message_encoding == "protobuf" and sch is not None:
-                yield t, decoder_for(sch)(d)
+                dec = decoder_for(sch)
             else:
-                yield t, d
+                dec = bytes
+            out[topic] = [(t, dec(bytes(d)))
+                          for t, d in zip(raw.log.tolist(), raw.data, strict=True)]
+        return out
+
+    def times_of(self, topics: Iterable[str], *, start_ns: int | None = None,
+                 end_ns: int | None = None) -> dict[str, tuple[np.ndarray, np.ndarray,
+                                                               np.ndarray]]:
+        """:meth:`times` of several topics, read in one pass over the chunks."""
+        chans = {t: self.channel(t) for t in topics}
+        raws = self._messages({c.id for c in chans.values()}, start_ns, end_ns, "times")
+        return {t: (raws[c.id].log, raws[c.id].pub, raws[c.id].seq) for t, c in chans.items()}
 
     @property
     def events(self) -> list[dict[str, Any]]:

@@ -287,12 +287,12 @@ def sync_stream(topic: str, log_ns: np.ndarray, pub_ns: np.ndarray, seq: np.ndar
 # -- truth ----------------------------------------------------------------------------------
 
 
-def _scene_to_session(session: Session) -> tuple[float, float] | None:
+def _scene_to_session(times: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]) \
+        -> tuple[float, float] | None:
     """``(c, k)``: session ns = c + k scene ns, from a truth stream's exact times."""
-    for topic in session.topics:
+    for topic, (lt, pt, _) in sorted(times.items()):
         if not topic.startswith(TRUTH_PREFIX) or topic.startswith(TRUTH_PREFIX + "clock/"):
             continue
-        lt, pt, _ = session.times(topic)
         if lt.size >= 2 and pt[-1] > pt[0]:
             x = (pt - pt[0]).astype(np.float64)
             y = (lt - lt[0]).astype(np.float64)
@@ -301,14 +301,12 @@ def _scene_to_session(session: Session) -> tuple[float, float] | None:
     return None
 
 
-def _truth_clocks(session: Session, device: str) -> list[tuple[int, TruthClock]]:
-    """Every distinct registered clock of a device, with the log time it first appeared."""
-    topic = truth_clock_topic(device)
-    if topic not in session.topics:
-        return []
+def _truth_clocks(messages: list[tuple[int, Any]]) -> list[tuple[int, TruthClock]]:
+    """Every distinct registered clock of a device (its ``/truth/clock/<device>``
+    messages), with the log time it first appeared."""
     out: list[tuple[int, TruthClock]] = []
     seen: set[tuple[float, float]] = set()
-    for t, msg in session.messages(topic):
+    for t, msg in messages:
         if not isinstance(msg, dict) or not msg.get("registered", True):
             continue
         key = (float(msg["offset_s"]), float(msg["drift_ppm"]))
@@ -378,10 +376,15 @@ def sync_session(path: str | Path | Session, *, reset_threshold_s: float = RESET
         Segmentation (see :func:`segment_bounds`).
     """
     session = path if isinstance(path, Session) else open_session(path)
-    scene = _scene_to_session(session)
+    topics = _device_topics(session)
+    truth = sorted((t for t in session.topics if t.startswith(TRUTH_PREFIX)
+                    and not t.startswith(TRUTH_PREFIX + "clock/")),
+                   key=lambda t: (t != f"{TRUTH_PREFIX}scene", t))  # scene: 1 Hz, cheap
+    times = session.times_of(topics + truth[:1])  # one pass over the chunks
+    scene = _scene_to_session({t: times[t] for t in truth[:1]})
     out: list[tuple[StreamSync, np.ndarray]] = []
-    for topic in _device_topics(session):
-        lt, pt, seq = session.times(topic)
+    for topic in topics:
+        lt, pt, seq = times[topic]
         if lt.size == 0:
             continue
         meta = session.channel_metadata(topic)
@@ -393,8 +396,11 @@ def sync_session(path: str | Path | Session, *, reset_threshold_s: float = RESET
         out.append((st, pt))
     _borrow_sparse(out)
     if scene is not None:
+        clock_topics = {st.device: truth_clock_topic(st.device) for st, _ in out}
+        have = {d: t for d, t in clock_topics.items() if t in session.topics}
+        msgs = session.messages_of(sorted(set(have.values())))
         for st, pt in out:
-            clocks = _truth_clocks(session, st.device)
+            clocks = _truth_clocks(msgs[have[st.device]]) if st.device in have else []
             if clocks:
                 _compare_truth(st, pt, clocks, scene)
     return SessionSync(session.path, [st for st, _ in out], scene is not None)
