@@ -41,9 +41,9 @@ from devices.schemas import event, grid, json_schema, pose_in_frame, raw_image  
 from devices.sessionfile import EVENTS_TOPIC  # noqa: E402
 
 try:  # the decoding processing uses, so the baseline decodes the same way
-    from orjson import loads as LOADS
+    from orjson import loads as decode_json
 except ImportError:
-    LOADS = json.loads
+    decode_json = json.loads
 
 S0_NS = 1_800_000_000_000_000_000
 CLOCK = json_schema("touchrig.truth.Clock", {"offset_s": {"type": "number"},
@@ -180,7 +180,7 @@ def bare_laser(path: Path, topic: str) -> dict[str, np.ndarray]:
     dist: list[Any] = []
     raw: list[int] = []
     status: list[str] = []
-    loads = LOADS
+    loads = decode_json
     with open(path, "rb") as f:
         for _, _, m in make_reader(f).iter_messages(topics=[topic]):
             d = loads(m.data)
@@ -214,14 +214,14 @@ def main() -> int:
     ap.add_argument("--keep", help="keep the synthetic session in this folder")
     ap.add_argument("--session", help="use this synthetic session (from --keep) instead")
     args = ap.parse_args()
+    import os
+
     from dtaidistance import dtw as dtai
 
     from acquire.cli import main as touchrig
     from processing.align import dtw
     from processing.resample import resample
     from processing.session import open_session
-
-    import os
 
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     tmp = Path(tempfile.mkdtemp(prefix="bench_processing_"))
@@ -240,7 +240,7 @@ def main() -> int:
     t_ours, st = best_of(lambda: open_session(path).stream(topic), 2)
     assert np.array_equal(st.sequence, bare["seq"]) and np.array_equal(st.t_ns, bare["t"])
     assert np.array_equal(st["distance_mm"], bare["distance_mm"])
-    print(f"   (JSON decoded with {LOADS.__module__}.loads in both)")
+    print(f"   (JSON decoded with {decode_json.__module__}.loads in both)")
     print(f"1. read {len(st)} laser samples into arrays: {t_ours:.2f} s; bare mcap loop "
           f"{t_bare:.2f} s -> speed {t_bare / t_ours:.2f} of the bare loop "
           f"(goal >= 0.8 and < 2 s)")
