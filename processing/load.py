@@ -383,6 +383,22 @@ class StreamSummary:
     segments: int = 0
     _last_seq: int | None = field(default=None, repr=False)
 
+    def note(self, r: Message) -> None:
+        """Count one message of this stream (in file order)."""
+        self.count += 1
+        self.bytes += len(r.data)
+        if self.first_log_ns is None:
+            self.first_log_ns = r.log_time
+            self.segments = 1
+        self.last_log_ns = r.log_time
+        seq = r.sequence
+        if self._last_seq is not None:
+            if seq > self._last_seq + 1:
+                self.dropped += seq - self._last_seq - 1
+            elif seq < self._last_seq:
+                self.segments += 1  # the device restarted its counter (a reconnect)
+        self._last_seq = seq
+
     def as_dict(self) -> dict[str, Any]:
         return {"topic": self.topic, "schema": self.schema, "count": self.count,
                 "rate_hz": round(self.rate_hz, 3), "nominal_rate_hz": self.nominal_rate_hz,
@@ -480,19 +496,7 @@ def scan(path: str | Path, *, events_topic: str = EVENTS_TOPIC) -> SessionSummar
             st = streams.get(r.channel_id)
             if st is None:
                 continue
-            st.count += 1
-            st.bytes += len(r.data)
-            if st.first_log_ns is None:
-                st.first_log_ns = r.log_time
-                st.segments = 1
-            st.last_log_ns = r.log_time
-            seq = r.sequence
-            if st._last_seq is not None:
-                if seq > st._last_seq + 1:
-                    st.dropped += seq - st._last_seq - 1
-                elif seq < st._last_seq:
-                    st.segments += 1  # the device restarted its counter (a reconnect)
-            st._last_seq = seq
+            st.note(r)
             t_min = r.log_time if t_min is None else min(t_min, r.log_time)
             t_max = r.log_time if t_max is None else max(t_max, r.log_time)
             ch = channels[r.channel_id]
@@ -503,10 +507,7 @@ def scan(path: str | Path, *, events_topic: str = EVENTS_TOPIC) -> SessionSummar
             metadata[r.name] = dict(r.metadata)
         elif isinstance(r, Attachment):
             attachments.append(r.name)
-    for st in streams.values():
-        if st.count > 1 and st.first_log_ns is not None and st.last_log_ns is not None:
-            span = (st.last_log_ns - st.first_log_ns) / 1e9
-            st.rate_hz = (st.count - 1) / span if span > 0 else 0.0
+    _rates(streams.values())
     # Streams written without sequence numbers (events, clock estimates: always 0) show no
     # gaps, so they report no drops.
     duration = (t_max - t_min) / 1e9 if t_min is not None and t_max is not None else 0.0
@@ -518,6 +519,13 @@ def scan(path: str | Path, *, events_topic: str = EVENTS_TOPIC) -> SessionSummar
     return SessionSummary(Path(path), state.finalized, state.truncated_at, state.error,
                           duration, t_min, t_max, sorted(streams.values(), key=lambda s: s.topic),
                           events, metadata, attachments, library, damaged, expected)
+
+
+def _rates(streams: Iterable[StreamSummary]) -> None:
+    for st in streams:
+        if st.count > 1 and st.first_log_ns is not None and st.last_log_ns is not None:
+            span = (st.last_log_ns - st.first_log_ns) / 1e9
+            st.rate_hz = (st.count - 1) / span if span > 0 else 0.0
 
 
 def _compare_statistics(stats: Statistics, streams: dict[int, StreamSummary]) -> list[str]:
