@@ -141,6 +141,8 @@ class Stream:
         One array per payload field, nested names joined with dots (``position.x``); numbers
         as float64 (None as NaN) or int64, flags as bool, text as str, vectors as ``(N, k)``.
         For images: the frame attributes only (width, height, encoding, step, format).
+        For ``foxglove.Grid`` (the pressure mat): one ``(N, rows, columns)`` array per
+        float32 field of the grid (``pressure_kpa``, ``raw_counts``).
     units, nominal_rate_hz, frame_id, device, metadata
         From the channel's metadata.
     """
@@ -288,6 +290,11 @@ def _column(values: list[Any]) -> np.ndarray:
         return arr
     if isinstance(first, str):
         return np.array(["" if v is None else v for v in values], dtype=str)
+    if isinstance(first, np.ndarray):
+        try:
+            return np.stack([np.asarray(v, dtype=np.float64) for v in values])
+        except (TypeError, ValueError):
+            pass
     if isinstance(first, list | tuple):
         try:
             arr = np.array(values, dtype=np.float64)
@@ -298,6 +305,21 @@ def _column(values: list[Any]) -> np.ndarray:
     out = np.empty(len(values), dtype=object)
     out[:] = values
     return out
+
+
+def _grid_cells(row: dict[str, Any]) -> None:
+    """Replace a ``foxglove.Grid`` row's ``data`` bytes by one ``(rows, columns)`` float
+    array per float32 field (``pressure_kpa``, ...); other layouts keep the bytes."""
+    fields = row.get("fields") or []
+    cols, stride, data = int(row.get("column_count", 0)), int(row.get("cell_stride", 0)), \
+        row.get("data", b"")
+    if not fields or not cols or not stride or len(data) % (stride * cols) or \
+            any(f.get("type") != 7 or f.get("offset", 0) % 4 for f in fields) or stride % 4:
+        return
+    cells = np.frombuffer(data, "<f4").reshape(-1, cols, stride // 4)
+    for f in fields:
+        row[str(f["name"])] = cells[:, :, int(f["offset"]) // 4].astype(np.float64)
+    del row["data"]
 
 
 def _add_columns(name: str, values: list[Any], out: dict[str, np.ndarray]) -> None:
@@ -597,8 +619,9 @@ class Session:
                 reader = SeekingReader(f, validate_crcs=True)
                 summary = reader.get_summary()
                 if summary is None or summary.statistics is None or (
-                        summary.statistics.chunk_count and not summary.chunk_indexes):
-                    return False
+                        summary.statistics.chunk_count and not summary.chunk_indexes) or \
+                        any(not ci.message_index_offsets for ci in summary.chunk_indexes):
+                    return False  # no index to trust: index it ourselves
                 self.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
                 self.attachments = [a.name for a in summary.attachment_indexes]
                 self.library = reader.get_header().library
@@ -858,7 +881,11 @@ class Session:
             return [d if isinstance(d, dict) else {"value": d} for d in docs]
         if ch.message_encoding == "protobuf" and sch is not None:
             dec = decoder_for(sch)
-            return [_proto_dict(dec(bytes(d))) for d in datas]
+            rows = [_proto_dict(dec(bytes(d))) for d in datas]
+            if sch.name == "foxglove.Grid":
+                for r in rows:
+                    _grid_cells(r)
+            return rows
         return [{"data": bytes(d)} for d in datas]
 
     def _json_or_none(self, data: bytes) -> Any:

@@ -155,3 +155,40 @@ def test_reads_are_thread_safe(finalized: Path, tmp_path: Path) -> None:
     with ThreadPoolExecutor(4) as ex:
         outs = list(ex.map(read, [finalized, Path(other)] * 4))
     assert all(np.array_equal(o, ref) for o in outs)
+
+
+def test_file_without_message_indexes_reads_the_same(tmp_path: Path) -> None:
+    from mcap.writer import IndexType, Writer
+
+    p = tmp_path / "noindex.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f, chunk_size=2048, index_types=IndexType.NONE)
+        w.start()
+        sid = w.register_schema("v", "jsonschema", b"{}")
+        cid = w.register_channel("/dev/v", "json", sid, {"device": "dev"})
+        for k in range(500):
+            w.add_message(cid, 1000 + k, b'{"v": %d}' % k, 5 * k, k)
+        w.finish()  # type: ignore[no-untyped-call]
+    st = open_session(p).stream("/dev/v")
+    assert np.array_equal(st["v"], np.arange(500)) and np.array_equal(st.sequence, st["v"])
+    assert np.array_equal(st.log_time_ns, 1000 + np.arange(500))
+    assert np.array_equal(st.t_ns, st.log_time_ns)  # no timestamp in the payload
+
+
+def test_pressure_grid_cells_as_arrays(tmp_path: Path) -> None:
+    from acquire.store import SessionWriter
+    from devices.base import StreamSpec
+    from devices.schemas import grid
+
+    p = tmp_path / "grid.mcap"
+    cells = np.arange(2 * 3 * 4 * 2, dtype=np.float32).reshape(2, 3, 4, 2)  # 2 frames
+    with SessionWriter(p) as w:
+        w.add_stream("mat", "tactarray", StreamSpec("pressure", grid(), 29.3, {}))
+        for k in range(2):
+            w.write_topic("/mat/pressure", {"values": cells[k], "cell_size_mm": (8, 8),
+                                            "fields": ("pressure_kpa", "raw_counts")},
+                          log_time_ns=1000 + k, sequence=k)
+    st = open_session(p).stream("/mat/pressure")
+    assert st["pressure_kpa"].shape == (2, 3, 4)
+    assert np.array_equal(st["pressure_kpa"], cells[..., 0])
+    assert np.array_equal(st["raw_counts"], cells[..., 1]) and "data" not in st.fields
