@@ -47,9 +47,10 @@ def gap_segments(t_ns: np.ndarray, max_gap_s: float | None = None,
     n = t.size
     if n == 0:
         return []
-    dt = np.diff(t).astype(np.float64)
+    dt = np.diff(t)
     if max_gap_s is None:
-        pos = dt[dt > 0]
+        sample = dt[:: max(1, dt.size // 20_000)]  # the median of 20 000 spacings will do
+        pos = sample[sample > 0]
         limit = 1.5 * float(np.median(pos)) if pos.size else math.inf
     else:
         limit = max_gap_s * 1e9
@@ -78,8 +79,12 @@ def _lowpass(x: np.ndarray, fs_hz: float, fc_hz: float) -> tuple[np.ndarray, int
     target_hz = fc_hz / CUTOFF_FRACTION
     q = max(1, int(fs_hz // (8 * target_hz)))
     y = x
-    if q >= 2 and x.shape[0] >= 4 * q:
-        y = signal.resample_poly(x, 1, q, axis=0, padtype="line")
+    if q >= 2 and x.shape[0] >= 16 * q:
+        # 8q + 1 Kaiser taps: the band that could fold below the final corner (near
+        # multiples of the new rate) is in its stopband (about -50 dB); what folds higher is
+        # removed by the Butterworth stage
+        h = signal.firwin(8 * q + 1, 1.0 / q, window=("kaiser", 5.0))
+        y = signal.resample_poly(x, 1, q, axis=0, window=h, padtype="line")
         fs_hz /= q
     else:
         q = 1

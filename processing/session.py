@@ -33,6 +33,7 @@ import struct
 import threading
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -277,17 +278,14 @@ def _column(values: list[Any]) -> np.ndarray:
         if all(isinstance(v, bool) for v in values):
             return np.array(values, dtype=bool)
         return np.array([np.nan if v is None else float(v) for v in values])
-    if isinstance(first, int) and all(type(v) is int for v in values):
-        try:
-            return np.array(values, dtype=np.int64)
-        except OverflowError:
-            return np.array(values, dtype=np.float64)
     if isinstance(first, int | float):
-        try:
-            arr = np.array(values, dtype=np.float64)
+        auto = np.array(values)  # int64 when all are ints, float64 when any is a float
+        if auto.dtype.kind in "if" and auto.ndim == 1:
+            return auto.astype(np.int64) if auto.dtype.kind == "i" else auto
+        try:  # None among them (NaN), or ints beyond int64
+            return np.array(values, dtype=np.float64)
         except (TypeError, ValueError):
             return np.array(values, dtype=object)
-        return arr
     if isinstance(first, str):
         return np.array(["" if v is None else v for v in values], dtype=str)
     if isinstance(first, np.ndarray):
@@ -330,10 +328,10 @@ def _add_columns(name: str, values: list[Any], out: dict[str, np.ndarray]) -> No
         out[name] = _column(values)
         return
     keys: dict[str, None] = dict.fromkeys(first)
-    k0 = first.keys()
-    try:  # the common case, every value an object with the same members, checked in C
-        uniform = all(map(k0.__eq__, map(dict.keys, values)))
-    except TypeError:  # a None or a non-object among them
+    try:  # the common case: objects with the same number of members, each of first's
+        uniform = len(set(map(len, values))) == 1
+        columns = [list(map(itemgetter(k), values)) for k in keys] if uniform else []
+    except (TypeError, KeyError):  # a None, a non-object or another member among them
         uniform = False
     if not uniform:
         for v in values:
@@ -343,8 +341,8 @@ def _add_columns(name: str, values: list[Any], out: dict[str, np.ndarray]) -> No
             _add_columns(f"{name}.{k}", [v.get(k) if isinstance(v, dict) else None
                                          for v in values], out)
         return
-    for k in keys:
-        _add_columns(f"{name}.{k}", [v[k] for v in values], out)
+    for k, col in zip(keys, columns, strict=True):
+        _add_columns(f"{name}.{k}", col, out)
 
 
 def _table(rows: list[dict[str, Any]], log_ns: np.ndarray) -> tuple[np.ndarray,
@@ -560,9 +558,8 @@ def _gather(data: bytes, k: int, offs: np.ndarray, raw: _Raw, lo: int, hi: int,
         return
     starts = (o + 31).tolist()
     ends = (o + 9 + length).tolist()
-    if want == "data":
-        view = memoryview(data)
-        raw.data.extend([view[a:b] for a, b in zip(starts, ends, strict=True)])
+    if want == "data":  # bytes slices: cheaper to make and to join than memoryviews
+        raw.data.extend([data[a:b] for a, b in zip(starts, ends, strict=True)])
     else:  # images: where the payload is, not the payload
         raw.data.extend([b""] * len(starts))
         raw.where.extend([(k, a, b) for a, b in zip(starts, ends, strict=True)])

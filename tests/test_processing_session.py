@@ -192,3 +192,23 @@ def test_pressure_grid_cells_as_arrays(tmp_path: Path) -> None:
     assert st["pressure_kpa"].shape == (2, 3, 4)
     assert np.array_equal(st["pressure_kpa"], cells[..., 0])
     assert np.array_equal(st["raw_counts"], cells[..., 1]) and "data" not in st.fields
+
+
+def test_messages_with_other_members_and_nulls(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    p = tmp_path / "mixed.mcap"
+    docs = [b'{"a": 1, "n": {"x": 1.5}}', b'{"a": 2, "n": null, "extra": "e"}',
+            b'{"a": null, "n": {"x": 2}}', b'{"a": 4, "n": {"x": 3.5, "y": 1}}']
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start()
+        cid = w.register_channel("/d/v", "json", w.register_schema("v", "jsonschema", b"{}"))
+        for k, d in enumerate(docs):
+            w.add_message(cid, 10 + k, d, k, k)
+        w.finish()  # type: ignore[no-untyped-call]
+    st = open_session(p).stream("/d/v")
+    assert np.array_equal(st["a"], [1, 2, np.nan, 4], equal_nan=True)
+    assert np.array_equal(st["n.x"], [1.5, np.nan, 2, 3.5], equal_nan=True)
+    assert np.array_equal(st["n.y"], [np.nan, np.nan, np.nan, 1], equal_nan=True)
+    assert list(st["extra"]) == ["", "e", "", ""]
