@@ -204,8 +204,8 @@ def test_messages_with_other_members_and_nulls(tmp_path: Path) -> None:
         w = Writer(f)
         w.start()
         cid = w.register_channel("/d/v", "json", w.register_schema("v", "jsonschema", b"{}"))
-        for k, d in enumerate(docs):
-            w.add_message(cid, 10 + k, d, k, k)
+        for k, doc in enumerate(docs):
+            w.add_message(cid, 10 + k, doc, k, k)
         w.finish()  # type: ignore[no-untyped-call]
     st = open_session(p).stream("/d/v")
     assert np.array_equal(st["a"], [1, 2, np.nan, 4], equal_nan=True)
