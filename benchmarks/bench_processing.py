@@ -257,14 +257,19 @@ def main() -> int:
     b = np.roll(a, 15) + rng.normal(scale=0.1, size=3000)
     for kw in ({"window": 100}, {}):
         t_d = t_c = t_f = float("inf")
-        for _ in range(15):  # interleaved, so both see the same load
-            t, al = best_of(lambda kw=kw: dtw(a, b, **kw), 1)
-            t_d = min(t_d, t)
-            t, (_, dist) = best_of(lambda kw=kw: dtai.warping_path_fast(
-                a, b, include_distance=True, **kw), 1)
-            t_c = min(t_c, t)
-            t, dist_f = best_of(lambda kw=kw: dtai.distance_fast(a, b, **kw), 1)
-            t_f = min(t_f, t)
+        for i in range(30):  # interleaved, order alternating, so all see the same load
+            runs = [("ours", lambda kw=kw: dtw(a, b, **kw)),
+                    ("c", lambda kw=kw: dtai.warping_path_fast(a, b, include_distance=True,
+                                                              **kw)),
+                    ("fast", lambda kw=kw: dtai.distance_fast(a, b, **kw))]
+            for name, fn in runs if i % 2 else runs[::-1]:
+                t, got = best_of(fn, 1)
+                if name == "ours":
+                    t_d, al = min(t_d, t), got
+                elif name == "c":
+                    t_c, dist = min(t_c, t), got[1]
+                else:
+                    t_f, dist_f = min(t_f, t), got
         assert al.distance == dist == dist_f
         print(f"3. dtw 3000 x 3000 {kw or 'unconstrained'}: {t_d * 1e3:.1f} ms; dtaidistance "
               f"warping_path_fast {t_c * 1e3:.1f} ms -> {t_d / t_c:.3f}x (goal <= 1.1x); "

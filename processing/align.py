@@ -15,7 +15,9 @@ between instruments, not in place of it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cached_property
 from itertools import chain
 
 import numpy as np
@@ -23,7 +25,6 @@ import numpy as np
 __all__ = ["Alignment", "Lag", "dtw", "lag", "pearson_at", "xcorr_lag", "zscore"]
 
 
-@dataclass(frozen=True, eq=False)
 class Alignment:
     """The optimal warping of ``a`` onto ``b``.
 
@@ -31,7 +32,8 @@ class Alignment:
     ----------
     path
         ``(K, 2)`` int array of matched indices ``(i, j)``: ``a[i]`` with ``b[j]``, both
-        non-decreasing from ``(0, 0)`` to the ends (or to the psi-relaxed ends).
+        non-decreasing from ``(0, 0)`` to the ends (or to the psi-relaxed ends); made from
+        dtaidistance's list of pairs when first used.
     distance
         dtaidistance's DTW distance: ``sqrt`` of the summed squared differences along the
         path (units of the signals).
@@ -39,10 +41,24 @@ class Alignment:
         The two series as aligned (float64).
     """
 
-    path: np.ndarray
-    distance: float
-    a: np.ndarray = field(repr=False)
-    b: np.ndarray = field(repr=False)
+    def __init__(self, path: Sequence[tuple[int, int]] | np.ndarray, distance: float,
+                 a: np.ndarray, b: np.ndarray) -> None:
+        self._path = path
+        self.distance = distance
+        self.a = a
+        self.b = b
+
+    def __repr__(self) -> str:
+        return f"Alignment(distance={self.distance!r}, steps={len(self._path)})"
+
+    @cached_property
+    def path(self) -> np.ndarray:
+        """``(K, 2)`` int64 array of matched indices."""
+        p = self._path
+        if isinstance(p, np.ndarray):
+            return p.reshape(-1, 2).astype(np.int64)
+        flat = np.fromiter(chain.from_iterable(p), dtype=np.int64, count=2 * len(p))
+        return flat.reshape(-1, 2)
 
     @property
     def pairs(self) -> np.ndarray:
@@ -112,8 +128,7 @@ def dtw(a: np.ndarray, b: np.ndarray, *, window: int | None = None,
 
     x, y, kw = _c_args(a, b, window, psi)
     path, dist = dtai.warping_path_fast(x, y, include_distance=True, **kw)
-    p = np.fromiter(chain.from_iterable(path), dtype=np.int64, count=2 * len(path))
-    return Alignment(p.reshape(-1, 2), float(dist), x, y)
+    return Alignment(path, float(dist), x, y)
 
 
 def zscore(v: np.ndarray) -> np.ndarray:
