@@ -578,7 +578,9 @@ class Session:
     finalized
         The file has a footer and a summary that was used for indexed reads.
     damaged
-        Damaged records skipped while indexing, and where reading stopped on a killed file.
+        Damaged records skipped, and where reading stopped on a killed file: found while
+        indexing a file without a usable summary, and as chunks are read in a finalized one
+        (``processing.load.scan`` checks a whole file against its Statistics record).
     metadata
         Metadata records by name (``touchrig``, ``rig``, ``session_summary``, ...).
     attachments
