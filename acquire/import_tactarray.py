@@ -258,8 +258,9 @@ def _uniform(t: np.ndarray, v: np.ndarray, dt: float) -> tuple[float, np.ndarray
 
 
 def _zscore(v: np.ndarray) -> np.ndarray:
-    s = v.std()
-    return (v - v.mean()) / s if s > 0 else v * 0.0
+    from processing.align import zscore
+
+    return zscore(v)
 
 
 def _runner_up(a: np.ndarray, b: np.ndarray, lags: np.ndarray, best: float,
