@@ -17,7 +17,6 @@ import cv2
 import numpy as np
 import pytest
 
-from devices import registry
 from devices.errors import (
     DeviceDisconnectedError,
     DeviceError,
@@ -29,12 +28,6 @@ from devices.errors import (
 from devices.kinect import emulator as kemu
 from devices.kinect.live import AzureKinect
 from tests.device_contract import DeviceContract
-
-
-@pytest.fixture(autouse=True)
-def _registered(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The plugin under its registry name until the registry line lands."""
-    monkeypatch.setitem(registry.BUILTIN, "azure-kinect", "devices.kinect.live:AzureKinect")
 
 
 class TestAzureKinectContract(DeviceContract):

@@ -15,16 +15,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from devices import registry
 from devices.errors import DeviceError, DeviceNotFoundError, SettingsError
 from devices.oak.device import OakCamera
-
-
-@pytest.fixture(autouse=True)
-def _registered(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The plugin under its registry name until the registry line lands."""
-    monkeypatch.setitem(registry.BUILTIN, "oak", "devices.oak.device:OakCamera")
-
 
 # -- a fake depthai -----------------------------------------------------------------------------
 

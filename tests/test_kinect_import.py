@@ -22,7 +22,6 @@ from tests.test_kinect_mkv import make_k4a_mkv
 
 FIXTURE = (Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "azure-kinect"
            / "recording.mkv")
-TARGET = "devices.kinect.recording:KinectRecording"
 #: The fixture's DateUTC, 2020-08-31T15:20:37Z, in ns since the epoch.
 FIXTURE_START_NS = 1_598_887_237_000_000_000
 
@@ -35,9 +34,9 @@ def fixture_path() -> Path:
 
 
 @pytest.fixture
-def registered(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The plugin under its registry name (the built-in table line lands with the CLI)."""
-    monkeypatch.setitem(registry.BUILTIN, "kinect-recording", TARGET)
+def registered() -> None:
+    """The plugin comes from the registry as installed (nothing is registered here)."""
+    assert "kinect-recording" in registry.plugin_names()
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from devices import registry
 from devices.errors import DeviceProtocolError, SettingsError
 from devices.sim.clocks import device_seed
 from devices.sim.geometry import Arm
@@ -44,12 +43,6 @@ SIM_AREA_SNIPPET = """\
     url: sim://tactarray?seed=8&link=tcp
     settings: {rate_hz: 29.3, contact_threshold_kpa: 0.5}
 """
-
-
-@pytest.fixture(autouse=True)
-def _registered(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Until the registry has the line, the plugin is registered for these tests."""
-    monkeypatch.setitem(registry.BUILTIN, "tactarray", "devices.tactarray.device:TactArray")
 
 
 class TestTactArrayTcp(DeviceContract):
@@ -493,19 +486,15 @@ def test_a_bridge_that_goes_away_is_a_disconnect_and_reconnect_resumes() -> None
     assert dev.link_stats["counter_resets"] == 0
 
 
-def test_a_udp_rig_validates_once_the_transport_table_knows_the_scheme(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    """``touchrig check`` parses every URL: udp:// needs its line in devices.transport."""
+def test_a_udp_rig_validates_against_the_transport_table_as_it_is() -> None:
+    """``touchrig check`` parses every URL: udp:// and its one option are in the table."""
     from acquire.config import RigError, parse_rig
-    from devices import transport
 
     rig = ("name: udp-mat\ndevices:\n  - name: mat\n    plugin: tactarray\n"
            "    url: udp://0.0.0.0:5005?rcvbuf_bytes=262144\n")
-    if "udp" not in transport.SCHEMES:
-        with pytest.raises(RigError, match="unknown transport scheme"):
-            parse_rig(rig)
-        monkeypatch.setitem(transport.SCHEMES, "udp", {"rcvbuf_bytes"})
     assert parse_rig(rig).config.devices[0].url.startswith("udp://")
+    with pytest.raises(RigError, match="rcvbuf_bytes"):
+        parse_rig(rig.replace("rcvbuf_bytes=", "bufsize="))
 
 
 def test_a_silent_bridge_is_a_bounded_timeout_naming_the_url() -> None:
