@@ -158,53 +158,69 @@ def _trpm_frame(counter: int, sender_us: int, counts: np.ndarray) -> bytes:
     return body + struct.pack("<I", zlib.crc32(body))
 
 
+BASE_COUNTS = np.array([[0, 100, 250], [1000, 1525, 40]])
+
+
+def _counts(counter: int) -> np.ndarray:
+    return BASE_COUNTS + (counter - 7) % 5
+
+
+def _sender_us(counter: int) -> int:
+    return 1_000_000 + 34_130 * (counter - 7)
+
+
 @pytest.fixture
-def bridge() -> Iterator[tuple[int, list[np.ndarray]]]:
-    """A bridge on a loopback port that sends three hand-made 2 x 3 frames, then idles."""
-    frames = [np.array([[0, 100, 250], [1000, 1525, 40]]) + k for k in range(3)]
+def bridge() -> Iterator[int]:
+    """A bridge on a loopback port streaming hand-made 2 x 3 frames (counter 7, 8, ...)."""
     server = socket.create_server(("127.0.0.1", 0))
     stop = threading.Event()
 
     def serve() -> None:
         conn, _ = server.accept()
         with conn:
-            for k, counts in enumerate(frames):
-                conn.sendall(_trpm_frame(7 + k, 1_000_000 + 34_130 * k, counts))
-            stop.wait(5.0)
+            counter = 7
+            while not stop.wait(0.034):
+                try:
+                    conn.sendall(_trpm_frame(counter, _sender_us(counter), _counts(counter)))
+                except OSError:
+                    return  # the driver closed the connection
+                counter += 1
 
     thread = threading.Thread(target=serve, daemon=True)
     thread.start()
     try:
-        yield server.getsockname()[1], frames
+        yield server.getsockname()[1]
     finally:
         stop.set()
         thread.join(5.0)
         server.close()
 
 
-def test_tactarray_reads_a_hand_made_frame_in_kpa(bridge: tuple[int, list[np.ndarray]]) -> None:
-    port, frames = bridge
-    dev = get_plugin("tactarray")("mat", f"tcp://127.0.0.1:{port}",
+def test_tactarray_reads_a_hand_made_frame_in_kpa(bridge: int) -> None:
+    dev = get_plugin("tactarray")("mat", f"tcp://127.0.0.1:{bridge}",
                                   {"rows": 2, "cols": 3, "first_frame_timeout_s": 3.0})
     with dev:
         dev.start()
-        got: list[Sample] = read_for(dev, 0.6)
+        got: list[Sample] = read_for(dev, 0.5)
     pressure = [s for s in got if s.stream == "pressure"]
     summary = [s for s in got if s.stream == "summary"]
-    assert [s.seq for s in pressure] == [7, 8, 9]
-    assert [s.device_time_ns for s in pressure] == [(1_000_000 + 34_130 * k) * 1000
-                                                    for k in range(3)]
-    for s, counts in zip(pressure, frames, strict=True):
+    # the read may end between a frame's two samples
+    assert len(pressure) >= 5 and abs(len(summary) - len(pressure)) <= 1
+    seqs = [s.seq for s in pressure]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))) and seqs[0] >= 7
+    for s in pressure:
+        counts = _counts(s.seq)
+        assert s.device_time_ns == _sender_us(s.seq) * 1000
         values = s.payload["values"]
         fields = list(s.payload["fields"])
         kpa = values[..., fields.index("pressure_kpa")]
         raw = values[..., fields.index("raw_counts")]
         np.testing.assert_array_equal(raw, counts)
         np.testing.assert_allclose(kpa, counts * 0.002 * KPA_PER_PSI, rtol=1e-6)
-    for k, (s, counts) in enumerate(zip(summary, frames, strict=True)):
-        assert s.payload["counter"] == 7 + k
-        kpa = counts * 0.002 * KPA_PER_PSI
-        assert s.payload["peak_pressure_kpa"] == pytest.approx(kpa.max(), rel=1e-6)
+    for s in summary:
+        kpa = _counts(s.payload["counter"]) * 0.002 * KPA_PER_PSI
+        # the summary is rounded to 0.1 Pa
+        assert s.payload["peak_pressure_kpa"] == pytest.approx(kpa.max(), abs=5.1e-5)
         assert s.payload["contact_elements"] == int((kpa >= 0.5).sum())
         # 3.05 psi is 1525 counts: the element at 1525 (+k) is at the range
         assert s.payload["saturated_elements"] == 1
