@@ -83,6 +83,21 @@ MUTANTS = (
            "devices/kinect/calibration.py",
            "k4, k5, k6, codx, cody, p2, p1 = (", "k4, k5, k6, codx, cody, p1, p2 = (",
            (DR,)),
+    Mutant("schemas: PoseInFrame written in dm, not m (the contract's payload check)",
+           "devices/schemas.py",
+           'x, y, z = (float(v) / 1000.0 for v in p["position_mm"])',
+           'x, y, z = (float(v) / 100.0 for v in p["position_mm"])',
+           ("tests/test_trakstar_device.py::TestTrakStarContract",)),
+    Mutant("schemas: JSON messages lose the timestamp's ns (the contract's payload check)",
+           "devices/schemas.py",
+           'doc = {"timestamp": {"sec": sec, "nsec": nsec}, **payload}',
+           'doc = {"timestamp": {"sec": sec, "nsec": 0}, **payload}',
+           ("tests/test_truth_contract.py",)),
+    Mutant("schemas: Grid cells big-endian (the contract's payload check)",
+           "devices/schemas.py",
+           'values = np.ascontiguousarray(p["values"], dtype="<f4")',
+           'values = np.ascontiguousarray(p["values"], dtype=">f4")',
+           ("tests/test_tactarray_device.py::TestTactArrayTcp",)),
 )
 
 

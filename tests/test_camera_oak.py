@@ -10,13 +10,14 @@ import sys
 import time
 import types
 from enum import Enum
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
 
 from devices.errors import DeviceError, DeviceNotFoundError, SettingsError
 from devices.oak.device import OakCamera
+from tests.device_contract import DeviceContract
 
 # -- a fake depthai -----------------------------------------------------------------------------
 
@@ -59,7 +60,18 @@ class _Frame:
         return np.asarray(self.data)
 
 
-def _fake_depthai(platform: str = "RVC2", devices: int = 1) -> Any:
+#: What a live fake queue delivers, by output: MJPEG bytes, depth in mm, BGR colour.
+_LIVE_DATA: dict[str, Any] = {
+    "encoder.out": b"\xff\xd8 fake MJPEG \xff\xd9",
+    "stereo.depth": np.full((720, 1280), 640, np.uint16),
+    "align.outputAligned": np.full((720, 1280), 640, np.uint16),
+}
+
+
+def _fake_depthai(platform: str = "RVC2", devices: int = 1, live_fps: float | None = None
+                  ) -> Any:
+    """A depthai module stand-in; ``live_fps``: every output queue fills on its own at that
+    rate (frame k at device time 5 s + k / fps), else the test pushes frames."""
     dai: Any = types.ModuleType("depthai")
     dai.__version__ = "3.12.0-fake"
     log: list[tuple[Any, ...]] = []
@@ -115,11 +127,26 @@ def _fake_depthai(platform: str = "RVC2", devices: int = 1) -> Any:
         def __init__(self, owner: str, size: int, blocking: bool) -> None:
             self.owner, self.size, self.blocking = owner, size, blocking
             self.items: list[Any] = []
+            self.t0_ns = time.monotonic_ns()
+            self.k = 0
+
+        def _fill(self) -> None:
+            if live_fps is None:
+                return
+            data = _LIVE_DATA.get(self.owner, np.zeros((720, 1280, 3), np.uint8))
+            period_ns = round(1e9 / live_fps)
+            while self.t0_ns + self.k * period_ns <= time.monotonic_ns():
+                due = self.t0_ns + self.k * period_ns
+                self.items.append(_Frame(self.k, 5_000_000_000 + self.k * period_ns, due, data))
+                self.k += 1
+            del self.items[:-self.size]
 
         def has(self) -> bool:
+            self._fill()
             return bool(self.items)
 
         def tryGetAll(self) -> list[Any]:
+            self._fill()
             out, self.items = self.items, []
             return out
 
@@ -127,7 +154,7 @@ def _fake_depthai(platform: str = "RVC2", devices: int = 1) -> Any:
         @staticmethod
         def waitAny(queues: list[Queue], timeout: dt.timedelta) -> bool:
             time.sleep(min(timeout.total_seconds(), 0.01))
-            return any(q.items for q in queues)
+            return any(q.has() for q in queues)
 
     class Output:
         def __init__(self, name: str) -> None:
@@ -224,6 +251,20 @@ def _fake_depthai(platform: str = "RVC2", devices: int = 1) -> Any:
 
 
 # -- tests --------------------------------------------------------------------------------------
+
+
+class TestOakContract(DeviceContract):
+    """The shared contract on the fake depthai (no emulator, no camera): frames appear in the
+    fake's queues at 15 fps, so this checks the driver's side of depthai, not an OAK."""
+
+    PLUGIN = "oak"
+    URL = "usb://03e7:2485"
+    SETTINGS: ClassVar[dict[str, Any]] = {"fps": 15}
+    RATE_TOLERANCE = 0.3
+
+    @pytest.fixture(autouse=True)
+    def _fake(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        monkeypatch.setitem(sys.modules, "depthai", _fake_depthai("RVC2", live_fps=15))
 
 
 def test_pipeline_colour_mjpeg_and_depth_aligned_to_it(monkeypatch: pytest.MonkeyPatch) -> None:
