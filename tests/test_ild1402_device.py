@@ -409,24 +409,16 @@ def test_emulator_scrambles_what_it_sends_at_the_wrong_baud() -> None:
         raw.close()
 
 
-def test_emulator_cpu_at_1500_hz_while_the_hand_taps() -> None:
-    """The emulator evaluates the scene every 4 ms, not at every measurement."""
-    psutil = pytest.importorskip("psutil")
+def test_emulator_evaluates_the_scene_at_most_every_4_ms_while_the_hand_taps() -> None:
+    """One ray cast per 4 ms of measuring time, not one per measurement (its CPU share is
+    measured by ``benchmarks/bench_emulator_cpu.py``)."""
     with _make("sim://ild1402?seed=14&boot_ms=0") as dev:
         em = _emulator(dev)
         dev.start()
         em.scene.begin_trial(TrialSpec(0, "tap", "medium", duration_s=3.0))
-        assert em._thread is not None
-        native = em._thread.native_id
-
-        def cpu_s() -> float:
-            (th,) = [t for t in psutil.Process().threads() if t.id == native]
-            return float(th.user_time + th.system_time)
-
-        c0, w0 = cpu_s(), time.monotonic()
-        e0 = em.scene_evaluations
-        read_for(dev, 1.5)
-        wall = time.monotonic() - w0
-        share, evals_per_s = (cpu_s() - c0) / wall, (em.scene_evaluations - e0) / wall
-    assert evals_per_s < 1000 / 4 * 1.1, "at most one ray cast per 4 ms of measuring time"
-    assert share < 0.7, f"emulator thread used {share:.0%} of a core"
+        e0, n0 = em.scene_evaluations, em.sent_values
+        read_for(dev, 1.0)
+        evals, values = em.scene_evaluations - e0, em.sent_values - n0
+    # measuring time is the values sent over 1500 Hz; one evaluation may straddle each end
+    assert values > 300
+    assert evals <= values / 1500 / 0.004 + 2

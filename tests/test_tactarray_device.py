@@ -252,8 +252,7 @@ def test_udp_url_options_are_checked() -> None:
 
 
 def test_reference_sender_command_line_feeds_the_driver(tmp_path: Path) -> None:
-    import psutil
-
+    """The sender's CPU is measured by ``benchmarks/bench_emulator_cpu.py``."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -271,21 +270,17 @@ def test_reference_sender_command_line_feeds_the_driver(tmp_path: Path) -> None:
                 if time.monotonic() > deadline:
                     raise
                 time.sleep(0.1)
-        ps = psutil.Process(proc.pid)
-        cpu0 = ps.cpu_times()
-        t0 = time.monotonic()
         with dev:
             dev.start()
             samples = read_for(dev, 2.0)
-        cpu1 = ps.cpu_times()
-        cpu = (cpu1.user + cpu1.system - cpu0.user - cpu0.system) / (time.monotonic() - t0)
     finally:
         proc.terminate()
         _, err = proc.communicate(timeout=10)
     summaries = [s for s in samples if s.stream == "summary"]
     assert len(summaries) >= 45
     assert "bridge listening on tcp://127.0.0.1" in err
-    assert cpu < 0.5, f"the reference sender used {cpu:.0%} of a core"
+    counters = [s.payload["counter"] for s in summaries]
+    assert counters == list(range(counters[0], counters[0] + len(counters)))
 
 
 # -- the emulated sensor -----------------------------------------------------------------------
