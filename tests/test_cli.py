@@ -76,7 +76,10 @@ def test_record_then_info_and_plain_readers(env, tmp_path: Path) -> None:
     info = run(["info", str(path), "--json"], env)
     assert info.returncode == 0
     doc = json.loads(info.stdout)
-    assert {"duration_s", "streams", "events"} <= set(doc)
+    # the five keys the README documents for `info --json`
+    assert {"duration_s", "streams", "events", "metadata", "finalized"} <= set(doc)
+    assert doc["finalized"] is True
+    assert {"touchrig", "rig", "session_summary"} <= set(doc["metadata"])
     assert 4.8 < doc["duration_s"] < 6.0
     streams = {s["topic"]: s for s in doc["streams"]}
     for s in streams.values():

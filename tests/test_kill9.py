@@ -1,4 +1,4 @@
-"""A recording killed with SIGKILL leaves a file from which all but the last second is read."""
+"""A recording killed with SIGKILL leaves a file that is read up to its last flush."""
 
 from __future__ import annotations
 
@@ -8,11 +8,12 @@ import subprocess
 import time
 from pathlib import Path
 
+from acquire.config import load_rig
 from processing.load import recover, scan
 from tests.conftest import REPO, TOUCHRIG
 
 
-def test_sigkill_loses_at_most_the_last_second(env, tmp_path: Path) -> None:
+def test_sigkill_loses_only_what_arrived_after_the_last_flush(env, tmp_path: Path) -> None:
     out = tmp_path / "out"
     proc = subprocess.Popen(
         [*TOUCHRIG, "record", "rigs/sim-signal.yaml", "--auto", "--duration", "60", "--out",
@@ -39,7 +40,12 @@ def test_sigkill_loses_at_most_the_last_second(env, tmp_path: Path) -> None:
     sig = next(x for x in s.streams if x.topic == "/sig/signal")
     assert s.end_ns is not None
     lost_s = (killed_utc_ns - s.end_ns) / 1e9
-    assert lost_s < 1.3, f"the last {lost_s:.2f} s were lost"
+    # Lost is what arrived after the last flush: the store flushes at the first write once
+    # flush_interval_s has passed, and the writer lags arrival by its 50 ms poll of the
+    # reader queues plus scheduling on a loaded two-core host (allowed: 0.3 s). The README
+    # states the same bound.
+    flush_s = load_rig(REPO / "rigs/sim-signal.yaml").config.session.flush_interval_s
+    assert lost_s < flush_s + 0.3, f"the last {lost_s:.2f} s were lost"
     assert sig.count > 1500 * 3
 
     fixed = recover(broken, tmp_path / "fixed.mcap")

@@ -141,24 +141,46 @@ def test_two_sensors_in_group_mode(scene: Scene) -> None:
 
 
 def test_point_mode_polls_at_the_rate_and_reads_the_error_code(scene: Scene) -> None:
+    """Checked on what the unit answered, not on host timing: the scene time of each POINT
+    is recorded where the emulator measures, so a loaded host changes nothing asserted."""
     url = "sim://trakstar?seed=6&noise_mm=0&noise_deg=0"
     with quick("em-point", url, {"mode": "point", "rate_hz": 50,
                                  "format": "position_angles", "sensors": [0, 1]},
                sim=scene) as dev:
+        engine = dev.transport.emulator.engine
+        answered: list[tuple[tuple[int, ...], float]] = []
+        measure = engine._measure
+
+        def recording(sensors: Any, times: Any) -> list[bytes]:
+            answered.extend((tuple(sensors), float(t)) for t in times)
+            return measure(sensors, times)
+
+        engine._measure = recording
         dev.start()
-        got = by_stream(read_for(dev, 1.0))
-        commands = list(dev.transport.emulator.engine.stats.commands)
-    poses = got["pose"]
-    assert 35 <= len(poses) <= 56, len(poses)
-    assert abs(len(got["pose2"]) - len(poses)) <= 1  # the read may end between the two
-    assert p.STREAM not in commands and commands.count(p.POINT) >= 2 * len(poses)
-    for s in poses:  # POINT answers the current measurement: compare at arrival time, which
-        # may be late by a thread switch of the emulator's process (up to ~15 ms under load)
-        t = (s.host_time_ns - scene.clock.t0_monotonic_ns) / 1e9
-        pos, _ = scene.em_sensor(t)
-        allowed_mm = 1.0 + float(np.linalg.norm(scene.mcp_velocity(t))) * 0.015
-        assert np.linalg.norm(np.asarray(s.payload["position_mm"]) - pos) < allowed_mm
-    for st in got["status"]:
+        samples: list[Sample] = []
+        deadline = time.monotonic() + 20
+        while sum(s.stream == "status" for s in samples) < 30 and time.monotonic() < deadline:
+            if (s := dev.read(0.1)) is not None:
+                samples.append(s)
+        got = by_stream(samples)
+        commands = list(engine.stats.commands)
+    poses, poses2, status = got["pose"], got["pose2"], got["status"]
+    assert len(status) >= 30 and len(poses) == len(poses2) == len(status)
+    # one POINT per sensor per cycle, each followed by the error code, and no STREAM
+    assert p.STREAM not in commands and commands.count(p.POINT) == 2 * len(status)
+    seqs = [s.seq for s in poses]
+    assert seqs == sorted(set(seqs)) and [s.seq for s in poses2] == seqs
+    assert all(s.device_time_ns == round(s.seq * 1e9 / 50) for s in poses)
+    # the k-th answer for a sensor is its pose at the scene time the unit measured it
+    # (noise off: only the 14-bit words, 0.11 mm at 36 in, separate them)
+    for sensor, stream in ((0, poses), (1, poses2)):
+        times = [t for sensors, t in answered if sensors == (sensor,)]
+        assert len(times) == len(stream)
+        for s, t in zip(stream, times, strict=True):
+            pos, q = engine.truth(sensor, t)
+            assert np.linalg.norm(np.asarray(s.payload["position_mm"]) - pos) < 0.2
+            assert angle_deg(s.payload["orientation_xyzw"], q) < 0.1
+    for st in status:
         assert [e["error_code"] for e in st.payload["sensors"]] == [0, 0]
 
 
