@@ -212,8 +212,8 @@ def test_operator_cues_notes_and_paced_trials(tmp_path: Path) -> None:
     assert op.asked[-1] == "Hold: recording — Enter to stop"
     events = scan(res.path).events
     notes = [e for e in events if e["kind"] == "note"]
-    assert notes == [pytest.approx(notes[0])] and notes[0]["text"] == "subject moved"
-    assert notes[0]["trial"] == "2"
+    assert len(notes) == 1 and notes[0]["text"] == "subject moved"
+    assert notes[0]["trial"] == "2"  # typed before Enter on the second cue: trial 2
     assert [e["kind"] for e in events].count("trial_stop") == 3
 
 

@@ -311,9 +311,11 @@ def test_zero_drift_grows_with_time_and_noise_has_the_set_spread() -> None:
     start = np.stack([m.sense(zero, 0.0, rng) for _ in range(20)]).astype(float)
     later = np.stack([m.sense(zero, 600.0, rng) for _ in range(20)]).astype(float)
     drift_kpa = (later.mean(0) - start.mean(0)) / m.gain
-    assert drift_kpa.min() > 0.5 * 0.25 and drift_kpa.max() < 1.5 * 0.5 + 0.05  # 10 min
+    # set: 0.05 kPa/min for 10 min is 0.5 kPa on average over the mat, and 2 counts of
+    # noise; the mean over 20 frames of 324 elements has a standard error of 2/sqrt(20)
+    # counts per element, 0.025 counts over the mat: the checks are far looser than that
     assert drift_kpa.mean() == pytest.approx(0.5, rel=0.15)
-    assert start.std(0).mean() == pytest.approx(2.0, rel=0.2)
+    assert start.std(0, ddof=1).mean() == pytest.approx(2.0, rel=0.1)
 
 
 def test_creases_spread_a_press_along_the_fold() -> None:

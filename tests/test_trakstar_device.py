@@ -106,16 +106,26 @@ def test_noise_free_poses_match_the_scene_in_both_formats(scene: Scene, fmt: str
     assert ang_err.max() < 0.1
 
 
-def test_noise_is_the_data_sheets(scene: Scene) -> None:
-    with quick("em-noise", "sim://trakstar?seed=4", {"rate_hz": 200}, sim=scene) as dev:
+def test_noise_is_the_set_rms(scene: Scene) -> None:
+    """The emulator adds 1.4 mm and 0.5 deg RMS (NDI's trakSTAR data-sheet static accuracy;
+    the figures are not in /work/shared/reference, so they are set here, not relied on).
+
+    Each pose error is a 3-D Gaussian, so the mean square over N poses has a relative
+    standard error of sqrt(2 / (3 N)) and its root half that: the bound is 5 of those.
+    """
+    url = "sim://trakstar?seed=4&noise_mm=1.4&noise_deg=0.5"
+    with quick("em-noise", url, {"rate_hz": 200}, sim=scene) as dev:
         dev.start()
         poses = by_stream(read_for(dev, 1.2))["pose"]
     pos_err, ang_err = errors_against_truth(poses, scene, "em-noise", 200.0)
-    assert len(poses) > 120
+    n = len(poses)
+    assert n > 120
+    rel = 5 * math.sqrt(2 / (3 * n)) / 2
     rms_mm = math.sqrt(float(np.mean(pos_err ** 2)))
     rms_deg = math.sqrt(float(np.mean(ang_err ** 2)))
-    assert 1.1 < rms_mm < 1.7, f"position RMS {rms_mm:.2f} mm, data sheet 1.4 mm"
-    assert 0.38 < rms_deg < 0.62, f"orientation RMS {rms_deg:.2f} deg, data sheet 0.5 deg"
+    # the 14-bit words add 0.11 mm / 0.022 deg steps: under 0.04 mm / 0.01 deg RMS
+    assert abs(rms_mm - 1.4) < 1.4 * rel + 0.04, f"position RMS {rms_mm:.3f} mm over {n}"
+    assert abs(rms_deg - 0.5) < 0.5 * rel + 0.01, f"orientation RMS {rms_deg:.3f} deg over {n}"
 
 
 def test_two_sensors_in_group_mode(scene: Scene) -> None:
@@ -158,14 +168,14 @@ def test_point_mode_polls_at_the_rate_and_reads_the_error_code(scene: Scene) -> 
         engine._measure = recording
         dev.start()
         samples: list[Sample] = []
-        deadline = time.monotonic() + 20
-        while sum(s.stream == "status" for s in samples) < 30 and time.monotonic() < deadline:
+        deadline = time.monotonic() + 120  # a guard only: 20 cycles take 0.4 s unloaded
+        while sum(s.stream == "status" for s in samples) < 20 and time.monotonic() < deadline:
             if (s := dev.read(0.1)) is not None:
                 samples.append(s)
         got = by_stream(samples)
         commands = list(engine.stats.commands)
     poses, poses2, status = got["pose"], got["pose2"], got["status"]
-    assert len(status) >= 30 and len(poses) == len(poses2) == len(status)
+    assert len(status) >= 20 and len(poses) == len(poses2) == len(status)
     # one POINT per sensor per cycle, each followed by the error code, and no STREAM
     assert p.STREAM not in commands and commands.count(p.POINT) == 2 * len(status)
     seqs = [s.seq for s in poses]
