@@ -50,7 +50,10 @@ class TestAzureKinectContract(DeviceContract):
 
 @pytest.fixture(scope="module")
 def frames() -> dict[str, Any]:
-    """One emulated camera (drift 20000 ppm, for a visible drift), two seconds of captures."""
+    """One emulated camera (drift 20000 ppm, for a visible drift), 45 captures.
+
+    A count, not a time: on a loaded host the renderer falls behind and a fixed 2.5 s gave 14
+    captures (seen beside two busy loops)."""
     from devices.sim.scene import TrialSpec
 
     emu = kemu.KinectEmulator({"seed": 5, "drift_ppm": 20000}, device="cam")
@@ -61,8 +64,8 @@ def frames() -> dict[str, Any]:
     cam = k4a.PyK4A(cfg)
     cam.start()
     caps = []
-    end = time.monotonic() + 2.5
-    while time.monotonic() < end:
+    guard = time.monotonic() + 60
+    while len(caps) < 45 and time.monotonic() < guard:
         try:
             caps.append(cam.get_capture(200))
         except k4a.K4ATimeoutException:
@@ -117,19 +120,31 @@ def test_depth_matches_the_arm_surface(frames: dict[str, Any]) -> None:
     assert cap.depth.dtype == np.uint16 and cap.depth.shape == (576, 640)
 
 
+def _documented_sigma_mm(z_mm: np.ndarray, cos: np.ndarray) -> np.ndarray:
+    """The emulator's documented noise model, written out: (0.5 + z_m^2) / sqrt(max(cos, 1/4))
+    mm (a modelling choice of the emulator, not an Azure Kinect figure)."""
+    z_m = np.asarray(z_mm, dtype=float) / 1000.0
+    return (0.5 + z_m ** 2) / np.sqrt(np.maximum(np.asarray(cos, dtype=float), 0.25))
+
+
 def test_depth_noise_grows_with_distance_and_matches_the_model(frames: dict[str, Any]) -> None:
     z = np.array([500.0, 1000.0, 2000.0, 3860.0], dtype=np.float32)
     s = kemu.depth_noise_sigma_mm(z, np.ones(4, np.float32))
-    assert np.all(np.diff(s) > 0) and s[-1] < 17.0 and 0.5 < s[0] < 1.5
-    assert kemu.depth_noise_sigma_mm(z[:1], 0.3)[0] > s[0] * 1.5  # grazing
+    # by hand: 0.5 + 0.25, 0.5 + 1, 0.5 + 4, 0.5 + 3.86^2 = 15.3996 mm
+    np.testing.assert_allclose(s, [0.75, 1.5, 4.5, 15.3996], rtol=1e-5)
+    # grazing at cos 0.3: divided by sqrt(0.3); below cos 0.25, by 0.5
+    assert kemu.depth_noise_sigma_mm(z[:1], 0.3)[0] == pytest.approx(0.75 / np.sqrt(0.3),
+                                                                     rel=1e-5)
+    assert kemu.depth_noise_sigma_mm(z[:1], 0.1)[0] == pytest.approx(1.5, rel=1e-5)
     # the emulated residual on the cushion has that standard deviation
     emu, cap = frames["emu"], frames["caps"][5]
     clean = emu.renderer.render_frame(cap.depth_scene_time_s, frames["depth_cam"],
                                       colour=False)
     ok = (clean.label == 2) & (cap.depth > 0)
     resid = cap.depth[ok].astype(float) - clean.z_mm[ok]
-    expect = np.sqrt(np.mean(kemu.depth_noise_sigma_mm(clean.z_mm[ok],
-                                                       clean.cos_incidence[ok]) ** 2) + 1 / 12)
+    # + 1/12 mm^2: the depth is rounded to whole mm
+    expect = np.sqrt(np.mean(_documented_sigma_mm(clean.z_mm[ok],
+                                                   clean.cos_incidence[ok]) ** 2) + 1 / 12)
     assert abs(resid.std() / expect - 1) < 0.15
     assert abs(resid.mean()) < 0.2
 
@@ -216,6 +231,7 @@ def test_device_timestamps_step_by_the_frame_period_with_the_drift(
     # spread of delivery over 1.5 s is a 2 % slope error, as large as the drift itself. So
     # the host side only shows the sign and order of a 2 % clock error (the device side is
     # checked exactly above; the clock model has its own tests in tests/test_clock.py).
+    # Measured beside two busy loops: -39748 ppm for the true -20000.
     assert -80_000 < est.skew_ppm < -4_000
 
 

@@ -65,4 +65,6 @@ def test_truth_clock_and_the_sessions_clock_model_agree(demo) -> None:
     est = [m.message for m in read_messages(path, ["/clock/sig"])
            if m.message["stream"] == "signal"]
     # the device clock runs 40 ppm fast, so host time per device time is 40 ppm short
-    assert est[-1]["skew_ppm"] == pytest.approx(-40.0, abs=20.0)
+    # over the demo's 25 s the envelope's error is a tenth of the 3 s session's (14 ppm seen
+    # under load in test_session.py): 10 ppm leaves room
+    assert est[-1]["skew_ppm"] == pytest.approx(-40.0, abs=10.0)

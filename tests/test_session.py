@@ -104,7 +104,8 @@ def test_clock_estimates_track_the_source_drift(tmp_path: Path) -> None:
     est = [m.message for m in read_messages(res.path, ["/clock/a"])
            if m.message["stream"] == "signal"]
     assert est, "clock estimates are recorded"
-    assert -450 < est[-1]["skew_ppm"] < -150, est[-1]  # device 300 ppm fast -> skew ~ -300
+    # device 300 ppm fast -> skew -300; seen within 14 ppm beside two busy loops
+    assert -360 < est[-1]["skew_ppm"] < -240, est[-1]
     # payload timestamps are acquisition estimates: never after arrival (log_time)
     for m in read_messages(res.path, ["/a/signal"]):
         ts = m.message["timestamp"]

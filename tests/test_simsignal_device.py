@@ -62,7 +62,9 @@ def test_device_clock_drifts_as_configured() -> None:
     # the lower envelope, as the session fits it (two end points alone carry the host's
     # scheduling jitter); host time per device time is short by the drift
     ppm = -model.estimate().skew_ppm
-    assert 200 < ppm < 800, f"device clock ran {ppm:.0f} ppm fast, expected about 500"
+    # over 2 s the envelope's error is the spread of the least delays at its ends over 2 s:
+    # seen up to 60 ppm beside two busy loops on a loaded two-core host
+    assert 350 < ppm < 650, f"device clock ran {ppm:.0f} ppm fast, expected about 500"
 
 
 def test_fault_reported_by_the_source_raises_an_error_naming_the_device() -> None:

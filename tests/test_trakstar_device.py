@@ -240,7 +240,8 @@ def test_oscillator_drift_shows_in_the_derived_device_time() -> None:
     for s in poses:
         model.add(s.device_time_ns, s.host_time_ns)
     ppm = -model.estimate().skew_ppm  # host per device time is short by the drift
-    assert 600 < ppm < 1400, f"the unit measured {ppm:.0f} ppm fast, expected about 1000"
+    # seen up to 113 ppm off beside two busy loops on a loaded two-core host
+    assert 750 < ppm < 1250, f"the unit measured {ppm:.0f} ppm fast, expected about 1000"
 
 
 # -- the USB path -------------------------------------------------------------------------
