@@ -416,9 +416,10 @@ def test_emulator_evaluates_the_scene_at_most_every_4_ms_while_the_hand_taps() -
         em = _emulator(dev)
         dev.start()
         em.scene.begin_trial(TrialSpec(0, "tap", "medium", duration_s=3.0))
-        e0, n0 = em.scene_evaluations, em.sent_values
-        read_for(dev, 1.0)
-        evals, values = em.scene_evaluations - e0, em.sent_values - n0
-    # measuring time is the values sent over 1500 Hz; one evaluation may straddle each end
-    assert values > 300
-    assert evals <= values / 1500 / 0.004 + 2
+        e0, t0 = em.scene_evaluations, em.scene.now()
+        samples = read_for(dev, 1.0)
+        evals, scene_s = em.scene_evaluations - e0, em.scene.now() - t0
+    # on the scene's own clock, which the emulator measures on (so a loaded host, which
+    # delays what is sent, changes nothing); one evaluation may straddle each end
+    assert samples and evals > 0
+    assert evals <= scene_s / 0.004 + 2

@@ -77,9 +77,13 @@ def test_ild1402_distances_are_the_manuals_formula_of_the_bytes_on_the_line() ->
         em.scene.begin_trial(TrialSpec(0, "tap", "high", duration_s=1.5))
         time.sleep(0.05)
         wire = _tap(em, "_write")  # after start: only measurement values cross the line now
-        samples = read_for(dev, 1.0)
+        samples: list[Sample] = []
+        guard = time.monotonic() + 60  # a count, not a time: a loaded host sends late
+        while len(wire) < 3000 and time.monotonic() < guard:
+            samples += read_for(dev, 0.1)
+        samples += read_for(dev, 0.3)  # what is in flight
         wire = bytearray(wire)  # what was sent while streaming (not the replies at stop)
-    assert len(wire) > 400
+    assert len(wire) >= 3000
     # hand decoding: a high byte (bit 7 set) then a low byte (bit 7 clear)
     start = next(i for i in range(len(wire) - 1) if wire[i] & 0x80 and not wire[i + 1] & 0x80)
     values = []
@@ -121,7 +125,12 @@ def test_trakstar_positions_are_the_bird_words_on_the_line() -> None:
         dev.start()
         time.sleep(0.05)
         wire = _tap(em.link, "write")
-        samples = [s for s in read_for(dev, 0.8) if s.stream == "pose"]
+        got: list[Sample] = []
+        guard = time.monotonic() + 60  # a count, not a time
+        while len(wire) < 12 * 60 and time.monotonic() < guard:
+            got += read_for(dev, 0.1)
+        got += read_for(dev, 0.3)
+        samples = [s for s in got if s.stream == "pose"]
         wire = bytearray(wire)
     # POSITION/ANGLES: 12 bytes a record, the phasing bit on its first byte only
     starts = [i for i, b in enumerate(wire) if b & 0x80]
@@ -201,7 +210,10 @@ def test_tactarray_reads_a_hand_made_frame_in_kpa(bridge: int) -> None:
                                   {"rows": 2, "cols": 3, "first_frame_timeout_s": 3.0})
     with dev:
         dev.start()
-        got: list[Sample] = read_for(dev, 0.5)
+        got: list[Sample] = []
+        guard = time.monotonic() + 60  # a count, not a time
+        while sum(s.stream == "pressure" for s in got) < 8 and time.monotonic() < guard:
+            got += read_for(dev, 0.1)
     pressure = [s for s in got if s.stream == "pressure"]
     summary = [s for s in got if s.stream == "summary"]
     # the read may end between a frame's two samples
