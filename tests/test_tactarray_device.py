@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from devices import registry
 from devices.errors import DeviceProtocolError, SettingsError
 from devices.sim.clocks import device_seed
 from devices.sim.geometry import Arm
@@ -44,12 +43,6 @@ SIM_AREA_SNIPPET = """\
     url: sim://tactarray?seed=8&link=tcp
     settings: {rate_hz: 29.3, contact_threshold_kpa: 0.5}
 """
-
-
-@pytest.fixture(autouse=True)
-def _registered(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Until the registry has the line, the plugin is registered for these tests."""
-    monkeypatch.setitem(registry.BUILTIN, "tactarray", "devices.tactarray.device:TactArray")
 
 
 class TestTactArrayTcp(DeviceContract):
@@ -259,8 +252,7 @@ def test_udp_url_options_are_checked() -> None:
 
 
 def test_reference_sender_command_line_feeds_the_driver(tmp_path: Path) -> None:
-    import psutil
-
+    """The sender's CPU is measured by ``benchmarks/bench_emulator_cpu.py``."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -278,21 +270,17 @@ def test_reference_sender_command_line_feeds_the_driver(tmp_path: Path) -> None:
                 if time.monotonic() > deadline:
                     raise
                 time.sleep(0.1)
-        ps = psutil.Process(proc.pid)
-        cpu0 = ps.cpu_times()
-        t0 = time.monotonic()
         with dev:
             dev.start()
             samples = read_for(dev, 2.0)
-        cpu1 = ps.cpu_times()
-        cpu = (cpu1.user + cpu1.system - cpu0.user - cpu0.system) / (time.monotonic() - t0)
     finally:
         proc.terminate()
         _, err = proc.communicate(timeout=10)
     summaries = [s for s in samples if s.stream == "summary"]
     assert len(summaries) >= 45
     assert "bridge listening on tcp://127.0.0.1" in err
-    assert cpu < 0.5, f"the reference sender used {cpu:.0%} of a core"
+    counters = [s.payload["counter"] for s in summaries]
+    assert counters == list(range(counters[0], counters[0] + len(counters)))
 
 
 # -- the emulated sensor -----------------------------------------------------------------------
@@ -323,9 +311,11 @@ def test_zero_drift_grows_with_time_and_noise_has_the_set_spread() -> None:
     start = np.stack([m.sense(zero, 0.0, rng) for _ in range(20)]).astype(float)
     later = np.stack([m.sense(zero, 600.0, rng) for _ in range(20)]).astype(float)
     drift_kpa = (later.mean(0) - start.mean(0)) / m.gain
-    assert drift_kpa.min() > 0.5 * 0.25 and drift_kpa.max() < 1.5 * 0.5 + 0.05  # 10 min
+    # set: 0.05 kPa/min for 10 min is 0.5 kPa on average over the mat, and 2 counts of
+    # noise; the mean over 20 frames of 324 elements has a standard error of 2/sqrt(20)
+    # counts per element, 0.025 counts over the mat: the checks are far looser than that
     assert drift_kpa.mean() == pytest.approx(0.5, rel=0.15)
-    assert start.std(0).mean() == pytest.approx(2.0, rel=0.2)
+    assert start.std(0, ddof=1).mean() == pytest.approx(2.0, rel=0.1)
 
 
 def test_creases_spread_a_press_along_the_fold() -> None:
@@ -493,19 +483,15 @@ def test_a_bridge_that_goes_away_is_a_disconnect_and_reconnect_resumes() -> None
     assert dev.link_stats["counter_resets"] == 0
 
 
-def test_a_udp_rig_validates_once_the_transport_table_knows_the_scheme(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    """``touchrig check`` parses every URL: udp:// needs its line in devices.urls."""
+def test_a_udp_rig_validates_against_the_transport_table_as_it_is() -> None:
+    """``touchrig check`` parses every URL: udp:// and its one option are in the table."""
     from acquire.config import RigError, parse_rig
-    from devices import urls
 
     rig = ("name: udp-mat\ndevices:\n  - name: mat\n    plugin: tactarray\n"
            "    url: udp://0.0.0.0:5005?rcvbuf_bytes=262144\n")
-    if "udp" not in urls.SCHEMES:
-        with pytest.raises(RigError, match="unknown transport scheme"):
-            parse_rig(rig)
-        monkeypatch.setitem(urls.SCHEMES, "udp", {"rcvbuf_bytes"})
     assert parse_rig(rig).config.devices[0].url.startswith("udp://")
+    with pytest.raises(RigError, match="rcvbuf_bytes"):
+        parse_rig(rig.replace("rcvbuf_bytes=", "bufsize="))
 
 
 def test_a_silent_bridge_is_a_bounded_timeout_naming_the_url() -> None:

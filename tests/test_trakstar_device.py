@@ -106,16 +106,26 @@ def test_noise_free_poses_match_the_scene_in_both_formats(scene: Scene, fmt: str
     assert ang_err.max() < 0.1
 
 
-def test_noise_is_the_data_sheets(scene: Scene) -> None:
-    with quick("em-noise", "sim://trakstar?seed=4", {"rate_hz": 200}, sim=scene) as dev:
+def test_noise_is_the_set_rms(scene: Scene) -> None:
+    """The emulator adds 1.4 mm and 0.5 deg RMS (NDI's trakSTAR data-sheet static accuracy;
+    the figures are not in /work/shared/reference, so they are set here, not relied on).
+
+    Each pose error is a 3-D Gaussian, so the mean square over N poses has a relative
+    standard error of sqrt(2 / (3 N)) and its root half that: the bound is 5 of those.
+    """
+    url = "sim://trakstar?seed=4&noise_mm=1.4&noise_deg=0.5"
+    with quick("em-noise", url, {"rate_hz": 200}, sim=scene) as dev:
         dev.start()
         poses = by_stream(read_for(dev, 1.2))["pose"]
     pos_err, ang_err = errors_against_truth(poses, scene, "em-noise", 200.0)
-    assert len(poses) > 120
+    n = len(poses)
+    assert n > 120
+    rel = 5 * math.sqrt(2 / (3 * n)) / 2
     rms_mm = math.sqrt(float(np.mean(pos_err ** 2)))
     rms_deg = math.sqrt(float(np.mean(ang_err ** 2)))
-    assert 1.1 < rms_mm < 1.7, f"position RMS {rms_mm:.2f} mm, data sheet 1.4 mm"
-    assert 0.38 < rms_deg < 0.62, f"orientation RMS {rms_deg:.2f} deg, data sheet 0.5 deg"
+    # the 14-bit words add 0.11 mm / 0.022 deg steps: under 0.04 mm / 0.01 deg RMS
+    assert abs(rms_mm - 1.4) < 1.4 * rel + 0.04, f"position RMS {rms_mm:.3f} mm over {n}"
+    assert abs(rms_deg - 0.5) < 0.5 * rel + 0.01, f"orientation RMS {rms_deg:.3f} deg over {n}"
 
 
 def test_two_sensors_in_group_mode(scene: Scene) -> None:
@@ -141,24 +151,46 @@ def test_two_sensors_in_group_mode(scene: Scene) -> None:
 
 
 def test_point_mode_polls_at_the_rate_and_reads_the_error_code(scene: Scene) -> None:
+    """Checked on what the unit answered, not on host timing: the scene time of each POINT
+    is recorded where the emulator measures, so a loaded host changes nothing asserted."""
     url = "sim://trakstar?seed=6&noise_mm=0&noise_deg=0"
     with quick("em-point", url, {"mode": "point", "rate_hz": 50,
                                  "format": "position_angles", "sensors": [0, 1]},
                sim=scene) as dev:
+        engine = dev.transport.emulator.engine
+        answered: list[tuple[tuple[int, ...], float]] = []
+        measure = engine._measure
+
+        def recording(sensors: Any, times: Any) -> list[bytes]:
+            answered.extend((tuple(sensors), float(t)) for t in times)
+            return measure(sensors, times)
+
+        engine._measure = recording
         dev.start()
-        got = by_stream(read_for(dev, 1.0))
-        commands = list(dev.transport.emulator.engine.stats.commands)
-    poses = got["pose"]
-    assert 35 <= len(poses) <= 56, len(poses)
-    assert abs(len(got["pose2"]) - len(poses)) <= 1  # the read may end between the two
-    assert p.STREAM not in commands and commands.count(p.POINT) >= 2 * len(poses)
-    for s in poses:  # POINT answers the current measurement: compare at arrival time, which
-        # may be late by a thread switch of the emulator's process (up to ~15 ms under load)
-        t = (s.host_time_ns - scene.clock.t0_monotonic_ns) / 1e9
-        pos, _ = scene.em_sensor(t)
-        allowed_mm = 1.0 + float(np.linalg.norm(scene.mcp_velocity(t))) * 0.015
-        assert np.linalg.norm(np.asarray(s.payload["position_mm"]) - pos) < allowed_mm
-    for st in got["status"]:
+        samples: list[Sample] = []
+        deadline = time.monotonic() + 120  # a guard only: 20 cycles take 0.4 s unloaded
+        while sum(s.stream == "status" for s in samples) < 20 and time.monotonic() < deadline:
+            if (s := dev.read(0.1)) is not None:
+                samples.append(s)
+        got = by_stream(samples)
+        commands = list(engine.stats.commands)
+    poses, poses2, status = got["pose"], got["pose2"], got["status"]
+    assert len(status) >= 20 and len(poses) == len(poses2) == len(status)
+    # one POINT per sensor per cycle, each followed by the error code, and no STREAM
+    assert p.STREAM not in commands and commands.count(p.POINT) == 2 * len(status)
+    seqs = [s.seq for s in poses]
+    assert seqs == sorted(set(seqs)) and [s.seq for s in poses2] == seqs
+    assert all(s.device_time_ns == round(s.seq * 1e9 / 50) for s in poses)
+    # the k-th answer for a sensor is its pose at the scene time the unit measured it
+    # (noise off: only the 14-bit words, 0.11 mm at 36 in, separate them)
+    for sensor, stream in ((0, poses), (1, poses2)):
+        times = [t for sensors, t in answered if sensors == (sensor,)]
+        assert len(times) == len(stream)
+        for s, t in zip(stream, times, strict=True):
+            pos, q = engine.truth(sensor, t)
+            assert np.linalg.norm(np.asarray(s.payload["position_mm"]) - pos) < 0.2
+            assert angle_deg(s.payload["orientation_xyzw"], q) < 0.1
+    for st in status:
         assert [e["error_code"] for e in st.payload["sensors"]] == [0, 0]
 
 
@@ -208,7 +240,8 @@ def test_oscillator_drift_shows_in_the_derived_device_time() -> None:
     for s in poses:
         model.add(s.device_time_ns, s.host_time_ns)
     ppm = -model.estimate().skew_ppm  # host per device time is short by the drift
-    assert 600 < ppm < 1400, f"the unit measured {ppm:.0f} ppm fast, expected about 1000"
+    # seen up to 113 ppm off beside two busy loops on a loaded two-core host
+    assert 750 < ppm < 1250, f"the unit measured {ppm:.0f} ppm fast, expected about 1000"
 
 
 # -- the USB path -------------------------------------------------------------------------
