@@ -12,14 +12,15 @@ numbered stream lie on or above the line. When ``L`` values were lost, every lat
 lies at least ``L`` periods above it, for good; a mere delay (a stalled reader, a USB burst)
 passes. So:
 
-- values are numbered contiguously, whatever the parser suspects: a stray or broken byte costs
-  nothing unless arrival times show a value missing (the parser's suspicion only tells *where*
-  a gap is);
+- the parser's own count stands first (a broken word costs a value where it broke);
 - batches are held back ``hold_s`` (1.5 s); a gap is declared when every batch over at
-  least ``confirm_s`` (1 s, longer than a busy host delays its reads) after it arrived
-  ``L >= 1`` periods later than the least delay before it (the envelope, not one batch);
-  the index and the derived device time advance by ``L`` from there on, ``dropped`` counts
-  them and a ``samples_lost`` event says where and how many;
+  least ``confirm_s`` (1 s, longer than a busy host delays its reads) arrived ``L >= 1``
+  periods later than the least delay before it (the envelope, not one batch); the index and
+  the derived device time advance by ``L`` from there on, ``dropped`` counts them and a
+  ``samples_lost`` event says where and how many;
+- the reverse: when the values after a parser break arrive *before* they could have been
+  measured, the break lost nothing (a stray byte): its count is undone
+  (``phantom_breaks``);
 - where in a burst the gap lies cannot be told from arrival times (the burst arrived at once):
   it is put at the parser's break when there is one; after a reader stall, after the first
   read that ended it (a full buffer keeps its oldest bytes: the instrument's values are lost
@@ -52,6 +53,11 @@ _STALL_S = 0.05
 #: Periods by which a whole window must be late before a gap is declared: one lost value
 #: shows as 1; less is the spread of the least delay (a few unlucky batches).
 _MIN_EXCESS = 0.9
+#: Periods by which a window must be early before a parser break is undone (the break is
+#: evidence of its own, so less is needed).
+_MIN_EARLY = 0.6
+#: Least host time between two decisions, ns (a decision looks at every held batch).
+_DECIDE_EVERY_NS = 50_000_000
 #: Arrivals before a gap that set the floor it is measured from, s.
 _REFERENCE_S = 1.0
 #: The clock model's rate is used once it has seen this much, s.
@@ -63,7 +69,7 @@ class _Batch(Generic[T]):
     items: list[T]
     first: int      # provisional index of items[0] (corrections so far included)
     host_ns: int
-    breaks: list[int]  # positions in items where the parser saw a break before the item
+    breaks: list[int]  # [values the parser counted lost before items[0]], or []
 
 
 class ArrivalIndexer(Generic[T]):
@@ -93,7 +99,9 @@ class ArrivalIndexer(Generic[T]):
         self.stream = stream
         #: Values declared lost from arrival times.
         self.dropped = 0
-        #: Breaks the parser saw where arrival times showed nothing lost.
+        #: Values the parser counted lost (broken words), trusted as they are.
+        self.parser_dropped = 0
+        #: Parser breaks that did not explain a gap found from arrival times.
         self.phantom_breaks = 0
         self._events: list[dict[str, Any]] = []
         self.reset()
@@ -109,6 +117,7 @@ class ArrivalIndexer(Generic[T]):
         self._last_release_host: int | None = None
         self._released: deque[tuple[int, int]] = deque()  # (host ns, last index) released
         self._scale = 1.0
+        self._decided_ns = -(1 << 62)
 
     # -- input -----------------------------------------------------------------------------
 
@@ -120,18 +129,29 @@ class ArrivalIndexer(Generic[T]):
         """
         if not values:
             return
-        items: list[T] = []
-        breaks: list[int] = []
-        for k, (pidx, item) in enumerate(values):
-            if self._last_parser is not None and pidx > self._last_parser + 1:
-                breaks.append(k)
-            items.append(item)
-            self._last_parser = pidx
         if self._first_host is None:
             self._first_host = host_ns
-        self._pending.append(_Batch(items, self._next, host_ns, breaks))
-        self._next += len(items)
+        items: list[T] = []
+        jump = 0
+        for pidx, item in values:
+            gap = pidx - self._last_parser - 1 if self._last_parser is not None else 0
+            if gap > 0 and items:  # a break: the values after it start a new batch
+                self._append(items, host_ns, jump)
+                items = []
+            if gap > 0:
+                jump = gap
+            items.append(item)
+            self._last_parser = pidx
+        self._append(items, host_ns, jump)
         self._decide()
+
+    def _append(self, items: list[T], host_ns: int, parser_gap: int) -> None:
+        """Hold a run of values; ``parser_gap``: values the parser counted lost before."""
+        self._next += parser_gap
+        self.parser_dropped += parser_gap
+        self._pending.append(_Batch(items, self._next, host_ns,
+                                    [parser_gap] if parser_gap else []))
+        self._next += len(items)
 
     def pop_ready(self, now_ns: int, *, flush: bool = False) -> list[tuple[int, T]]:
         """Values whose index is final: (index, item), in order.
@@ -147,7 +167,6 @@ class ArrivalIndexer(Generic[T]):
         pending = self._pending
         while pending and (flush or now_ns - pending[0].host_ns >= self.hold_ns):
             b = pending.popleft()
-            self.phantom_breaks += len(b.breaks)
             out.extend((b.first + k, item) for k, item in enumerate(b.items))
             last = b.first + len(b.items) - 1
             self._model.add(round(last * self.period_ns), b.host_ns)
@@ -179,11 +198,14 @@ class ArrivalIndexer(Generic[T]):
 
     def _decide(self) -> None:
         pending = self._pending
-        if len(pending) < 2:
+        if len(pending) < 2 or pending[-1].host_ns - self._decided_ns < _DECIDE_EVERY_NS:
             return
+        self._decided_ns = pending[-1].host_ns
         if self._fitted_ns >= _SKEW_AFTER_S * 1e9:
             self._scale = 1.0 + self._model.estimate().skew_ppm * 1e-6
         late = [self._lateness(b) for b in pending]
+        released = [self._lateness_of(h, i) for h, i in self._released]
+        self._undo_phantom(late, released)
         newest = pending[-1].host_ns
         # the window: the newest batches spanning at least confirm_s
         w0 = max((i for i, b in enumerate(pending) if newest - b.host_ns >= self.confirm_ns),
@@ -191,7 +213,7 @@ class ArrivalIndexer(Generic[T]):
         if w0 < 0:
             return
         # the floor before: the least lateness of the batches older than the window
-        before = late[:w0] + [self._lateness_of(h, i) for h, i in self._released]
+        before = late[:w0] + released
         oldest = self._released[0][0] if self._released else pending[0].host_ns
         if not before or pending[w0].host_ns - oldest < _REFERENCE_S * 1e9:
             return
@@ -211,6 +233,28 @@ class ArrivalIndexer(Generic[T]):
         batch, pos = self._place(start)
         self._declare(batch, pos, lost)
 
+    def _undo_phantom(self, late: list[float], released: list[float]) -> None:
+        """Values after a parser break arrived before they could have been measured (by
+        the lost values it counted): the break lost nothing. Undo its count."""
+        pending = self._pending
+        newest = pending[-1].host_ns
+        for i, b in enumerate(pending):
+            if not b.breaks or newest - b.host_ns < self.confirm_ns / 2:
+                continue
+            before = late[:i] + released
+            if not before:
+                continue
+            after = math.floor(min(late[i:]) - min(before) + 0.5)
+            if after < 0 and min(late[i:]) - min(before) <= -_MIN_EARLY:
+                undo = min(-after, b.breaks[0])
+                b.breaks = []
+                for k in range(i, len(pending)):
+                    pending[k].first -= undo
+                    late[k] += undo
+                self._next -= undo
+                self.parser_dropped -= undo
+                self.phantom_breaks += 1
+
     def _lateness_of(self, host_ns: int, last: int) -> float:
         return (host_ns - self._scale * last * self.period_ns) / self.period_ns
 
@@ -221,7 +265,7 @@ class ArrivalIndexer(Generic[T]):
         # the parser saw a break among the first late batches: there
         for i in range(start, min(len(pending), start + 3)):
             if pending[i].breaks:
-                return i, pending[i].breaks[0]
+                return i, 0
         if prev_host is not None and pending[start].host_ns - prev_host > max(
                 _STALL_S * 1e9, 20 * self.period_ns):
             # the reader was stalled: its first read got the buffer's oldest bytes, and the
@@ -234,17 +278,13 @@ class ArrivalIndexer(Generic[T]):
         pending = self._pending
         b = pending[batch]
         if 0 < pos < len(b.items):  # split the batch at the gap
-            tail = _Batch(b.items[pos:], b.first + pos, b.host_ns,
-                          [k - pos for k in b.breaks if k >= pos])
+            tail: _Batch[T] = _Batch(b.items[pos:], b.first + pos, b.host_ns, [])
             b.items = b.items[:pos]
-            b.breaks = [k for k in b.breaks if k < pos]
             batch += 1
             pending.insert(batch, tail)
         elif pos >= len(b.items):
             batch += 1
         at = (pending[batch].first if batch < len(pending) else self._next) + lost
-        if batch < len(pending) and pending[batch].breaks[:1] == [0]:
-            pending[batch].breaks.pop(0)  # the parser's break is this gap
         for k in range(batch, len(pending)):
             pending[k].first += lost
         self._next += lost

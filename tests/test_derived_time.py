@@ -52,7 +52,8 @@ def _arrivals(n: int, *, seed: int = 0, drift_ppm: float = 40.0, stall: tuple[fl
     return reads
 
 
-def _run(reads: list[tuple[int, list[int]]], parser_breaks: frozenset[int] | set[int] = frozenset()) \
+def _run(reads: list[tuple[int, list[int]]],
+         parser_breaks: frozenset[int] | set[int] = frozenset()) \
         -> tuple[ArrivalIndexer[int], list[tuple[int, int]]]:
     idx: ArrivalIndexer[int] = ArrivalIndexer(RATE, stream="distance")
     out: list[tuple[int, int]] = []
@@ -80,11 +81,12 @@ def test_nothing_lost_numbers_contiguously() -> None:
 def test_values_lost_on_the_line_are_found_and_placed_at_the_parsers_break() -> None:
     """Bytes lost mid-word leave a break in the parser: the gap goes exactly there."""
     idx, out = _run(_arrivals(6000, lose=(2000, 37)), parser_breaks={2037})
-    assert idx.dropped == 37
+    assert idx.parser_dropped == 1  # the parser's own count of the break
+    assert idx.dropped == 36  # and the rest, from arrival times
     assert all(i == j for i, j in out), [(i, j) for i, j in out if i != j][:3]
     ev = idx.pop_events()
-    assert len(ev) == 1 and ev[0]["kind"] == EV_SAMPLES_LOST and ev[0]["count"] == 37
-    assert ev[0]["at_seq"] == 2037
+    assert len(ev) == 1 and ev[0]["kind"] == EV_SAMPLES_LOST
+    assert ev[0]["count"] == 36 and ev[0]["at_seq"] == 2037
     assert idx.phantom_breaks == 0
 
 
@@ -100,10 +102,12 @@ def test_values_lost_whole_are_found_within_their_read() -> None:
 
 
 def test_a_stray_byte_is_no_lost_value() -> None:
-    """The parser's suspicion alone (a break with nothing missing) costs nothing."""
-    idx, out = _run(_arrivals(6000), parser_breaks={1000, 2500, 4000})
-    assert idx.dropped == 0
-    assert [i for i, _ in out] == list(range(6000))
+    """The parser's suspicion alone (a break with nothing missing) is undone once arrival
+    times show the values after it came a period too early (from 2 s on: the floor and the
+    window need a second each)."""
+    idx, out = _run(_arrivals(8000), parser_breaks={2500, 4000, 5000})
+    assert idx.dropped == 0 and idx.parser_dropped == 0
+    assert [i for i, _ in out] == list(range(8000))
     assert idx.phantom_breaks == 3
 
 

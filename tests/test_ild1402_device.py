@@ -17,6 +17,7 @@ import pytest
 from devices.base import Device, Sample
 from devices.errors import (
     DeviceDisconnectedError,
+    DeviceError,
     DeviceNotFoundError,
     DeviceProtocolError,
     DeviceTimeoutError,
@@ -27,7 +28,23 @@ from devices.ild1402.device import ILD1402
 from devices.ild1402.emulator import ILD1402Emulator
 from devices.registry import get_plugin
 from devices.sim.scene import TrialSpec
-from tests.device_contract import DeviceContract, read_for
+from tests.device_contract import DeviceContract
+from tests.device_contract import read_for as _read_started
+
+
+def read_for(dev: Device, seconds: float) -> list[Sample]:
+    """Every value the sensor sent within ``seconds``: the driver holds values ~1.5 s to
+    number them from their arrival times, and hands the rest over on ``stop``."""
+    out = _read_started(dev, seconds)
+    dev.stop()
+    while True:
+        try:
+            s = dev.read(0.0)
+        except DeviceError:  # nothing held any more
+            return out
+        if s is None:
+            return out
+        out.append(s)
 
 
 class TestILD1402Contract(DeviceContract):
@@ -35,6 +52,9 @@ class TestILD1402Contract(DeviceContract):
     URL = "sim://ild1402?seed=1"
     SETTINGS = {}
     RATE_TOLERANCE = 0.3  # the machine is shared: be generous
+
+    def read_for(self, dev: Device, seconds: float) -> list[Sample]:
+        return read_for(dev, seconds)
 
 
 def _make(url: str, name: str = "laser", **settings: Any) -> ILD1402:
@@ -266,7 +286,7 @@ def test_unplug_and_replug_reconnects_and_samples_resume() -> None:
     with _make("sim://ild1402?seed=10&boot_ms=50", rate_hz=750) as dev:
         em = _emulator(dev)
         dev.start()
-        assert dev.read(1.0) is not None
+        assert dev.read(2.5) is not None  # values are held ~1.5 s to be numbered
         em.unplug()
         with pytest.raises(DeviceDisconnectedError):
             for _ in range(50):
@@ -285,7 +305,7 @@ def test_a_silent_sensor_counts_as_gone_and_is_configured_again() -> None:
     with _make("sim://ild1402?seed=11&boot_ms=0", data_timeout_s=0.5) as dev:
         em = _emulator(dev)
         dev.start()
-        assert read_for(dev, 0.2)
+        assert _read_started(dev, 2.0)  # values are held ~1.5 s to be numbered
         em.output_channel = p.OUTPUT_ANALOG  # someone switched the output back to analog
         em.run = None
         t0 = time.monotonic()
@@ -301,7 +321,7 @@ def test_dropped_bytes_cost_one_value_each_and_show_as_gaps() -> None:
     with _make("sim://ild1402?seed=12&boot_ms=0&drop_byte_prob=0.003") as dev:
         em = _emulator(dev)
         dev.start()
-        samples = read_for(dev, 1.5)
+        samples = _read_started(dev, 1.5)
         em.run = None  # the sensor stops; what is in flight is still read
         samples += read_for(dev, 0.3)
         sent, dropped = em.sent_values, em.dropped_bytes

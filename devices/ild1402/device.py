@@ -20,11 +20,15 @@ Opening the sensor:
 ``reply_timeout_s``; a wrong line speed, the wrong protocol or a silent port gives an error
 naming the setting to change within a few seconds.
 
-Timestamps: the ILD1402 has no clock. The device time of value ``seq`` is
-``seq * n / rate_hz`` (``n``: the sensor sends every n-th measurement when the line is too slow
-for the rate, 1 at 115200 Bd), counted from DAT_OUT_ON, with ``device_time_derived`` set;
-values lost on the line (broken words) leave gaps in ``seq``. The host time is when the read
-returned, so USB-serial bursts show as groups of equal host times.
+Timestamps: the ILD1402 has no clock and its values no counter. The device time of value
+``seq`` is ``seq * n / rate_hz`` (``n``: the sensor sends every n-th measurement when the line
+is too slow for the rate, 1 at 115200 Bd), counted from DAT_OUT_ON, with
+``device_time_derived`` set. Values are numbered by :class:`devices.derived_time.ArrivalIndexer`
+from their arrival times: values lost whole (a serial overrun while the host did not read)
+advance ``seq`` by their count, with a ``samples_lost`` event, and a stray or broken byte costs
+nothing unless arrival times show a value missing. Values reach ``read`` about 1.5 s after they
+arrive (the time needed to tell a loss from a delay); ``stop`` hands over the rest. The host
+time is when the read returned, so USB-serial bursts show as groups of equal host times.
 
 Facts the manuals do not confirm for the 1402 are settings, not constants:
 ``averaging_mode_words`` (SET_AV's first data word, taken from the ILD1302 which shares the
@@ -41,6 +45,7 @@ from typing import Any, ClassVar, Literal
 from pydantic import Field, field_validator, model_validator
 
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
+from devices.derived_time import ArrivalIndexer
 from devices.errors import (
     DeviceDisconnectedError,
     DeviceInitError,
@@ -162,6 +167,9 @@ class ILD1402(Device):
         self._backlog_host_ns = 0
         self._seq = 0
         self._first = True
+        #: Numbers the values from their arrival times (the sensor has no counter).
+        self._indexer: ArrivalIndexer[tuple[int, int]] = ArrivalIndexer(
+            s.rate_hz / self._divisor, stream="distance")
         self._last_data_s = 0.0
         self._fixed_line = False
         #: GET_INFO of the sensor as configured (``{"Scanrate": "1500Hz", ...}``).
@@ -429,6 +437,8 @@ class ILD1402(Device):
     # -- acquisition ------------------------------------------------------------------------
 
     def _start(self) -> None:
+        self._release_held()  # a reconnect: what the last run held is still recorded
+        self._indexer.reset()
         self.transport.flush_input()
         self._parser.reset(self.settings.output_format)
         self._seq = 0
@@ -442,6 +452,27 @@ class ILD1402(Device):
         except (DeviceTimeoutError, DeviceIOError, DeviceProtocolError) as err:
             log.warning("%s: DAT_OUT_OFF on stop: %s", self.name, err)
         self._backlog = []
+        self._release_held()
+
+    def _release_held(self) -> None:
+        """Hand the values still held for numbering to ``read`` (stop, reconnect)."""
+        self._pending.extend(self._samples(self._indexer.pop_ready(0, flush=True)))
+
+    def pop_events(self) -> list[dict[str, Any]]:
+        """Gaps found from arrival times (``samples_lost``), for the session's events."""
+        return self._indexer.pop_events()
+
+    def _samples(self, ready: list[tuple[int, tuple[int, int]]]) -> list[Sample]:
+        """Samples of values whose index is final."""
+        s = self.settings
+        mr, smr = s.measuring_range_mm, s.smr_mm
+        step_ns = self._divisor * 1_000_000_000
+        rate = s.rate_hz
+        return [Sample("distance", seq, seq * step_ns // rate, host_ns,
+                       {"distance_mm": p.distance_mm(raw, mr, smr),
+                        "status": _STATUS_NAME.get(raw, "ok"), "raw": raw},
+                       device_time_derived=True)
+                for seq, (raw, host_ns) in ready]
 
     def _read_internal(self, timeout_s: float) -> Sequence[Sample]:
         if self._backlog:
@@ -454,35 +485,26 @@ class ILD1402(Device):
                 self._check_silence()
                 return ()
             events = self._parser.feed(data)
-        out: list[Sample] = []
-        s = self.settings
-        mr, smr = s.measuring_range_mm, s.smr_mm
-        step_ns = self._divisor * 1_000_000_000
-        rate = s.rate_hz
+        values: list[tuple[int, tuple[int, int]]] = []
         for ev in events:
             if type(ev) is p.Word:
                 if not self._first:
-                    self._seq += ev.lost_before
+                    self._seq += ev.lost_before  # only where the parser saw a break
                 self._first = False
-                raw = ev.raw
-                seq = self._seq
+                values.append((self._seq, (ev.raw, host_ns)))
                 self._seq += 1
-                out.append(Sample(
-                    "distance", seq, seq * step_ns // rate, host_ns,
-                    {"distance_mm": p.distance_mm(raw, mr, smr),
-                     "status": _STATUS_NAME.get(raw, "ok"), "raw": raw},
-                    device_time_derived=True))
             elif isinstance(ev, p.Banner):
                 raise DeviceDisconnectedError(
                     self.name, f"the sensor restarted (boot message {ev.text!r} mid-stream)",
                     fix="touchrig reconnects and configures it again; check its power supply")
             else:
                 log.debug("%s: %r while streaming", self.name, ev)
-        if out:
+        if values:
             self._last_data_s = time.monotonic()
+            self._indexer.push(values, host_ns)
         else:
             self._check_silence()
-        return out
+        return self._samples(self._indexer.pop_ready(time.monotonic_ns()))
 
     def _check_silence(self) -> None:
         limit = self.settings.data_timeout_s
