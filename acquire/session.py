@@ -735,6 +735,7 @@ class Session:
             if r.thread is not None:
                 r.thread.join(timeout=10)
         for r in reversed(self.readers):
+            _hand_over_held(r)  # issue 13: what a driver held back comes out on stop
             try:
                 r.device.close()
             except Exception as err:
@@ -781,6 +782,27 @@ class Session:
                 "streams": {k: {"count": s.status.count, "dropped": s.status.dropped}
                             for k, s in r.streams.items()},
             }
+
+
+def _hand_over_held(r: _Reader) -> None:
+    """Queue what a device released on stop: drivers that number values from arrival times
+    (:mod:`devices.derived_time`) hold the last ~1.5 s and hand it over when stopped."""
+    try:
+        r.device.stop()
+    except Exception as err:
+        log.warning("%s: stop failed: %s", r.device.name, err)
+        return
+    for _ in range(1_000_000):
+        try:
+            sample = r.device.read(0.0)
+        except Exception:  # nothing held (a closed device refuses to read)
+            return
+        if sample is None:
+            return
+        try:
+            r.queue.put(sample, timeout=1.0)
+        except queue.Full:
+            r.status.queue_drops += 1
 
 
 def _make_sim(rig: LoadedRig) -> Any:

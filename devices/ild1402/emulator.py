@@ -42,8 +42,10 @@ until a trial is begun on :attr:`ILD1402Emulator.scene`.
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import math
+import struct
 import termios
 import time
 import warnings
@@ -63,6 +65,8 @@ __all__ = ["ILD1402Emulator", "ILD1402Options"]
 
 #: Measuring cycles between a value's exposure and its transmission ([ILD] p28-29).
 LAG_CYCLES = 4
+#: Values of ``pattern=counter`` repeat after this many cycles.
+COUNTER_MODULO = 16000
 #: Bit times of one byte on an 8N1 line (the real pacing of the bytes).
 _BITS_PER_BYTE = 10
 _SPEEDS = {getattr(termios, f"B{b}"): b for b in (*p.BAUDRATES, 4800, 230400, 460800)
@@ -111,6 +115,13 @@ class ILD1402Options(EmulatorOptions):
     #: Report ``moving towards/away`` (16380/16382) when the target moves faster, mm/s (0:
     #: never; when the real sensor does so is not documented).
     moving_mm_s: float = Field(0.0, ge=0)
+    #: Receive buffer of the host's serial port, bytes (None: the pseudo-terminal's own,
+    #: about 16 KiB). What does not fit while the host does not read is lost, newest first,
+    #: as in a UART overrun; a real USB-serial port holds a few KiB.
+    rx_buffer_bytes: int | None = Field(None, ge=64, le=1 << 20)
+    #: ``scene``: measure the scene; ``counter``: send the measuring cycle's number modulo
+    #: ``COUNTER_MODULO`` as the value, so a test can tell which value each one is.
+    pattern: Literal["scene", "counter"] = "scene"
 
     @field_validator("baudrate")
     @classmethod
@@ -156,6 +167,8 @@ class ILD1402Emulator(Emulator):
         Values sent, measurements not sent because of the line speed, reboots.
     dropped_bytes, corrupted_bytes, scrambled_bytes
         Data bytes lost, replaced, or sent at a line speed the host does not share.
+    overrun_bytes
+        Data bytes lost because the host's receive buffer was full (``rx_buffer_bytes``).
     scene_evaluations
         Ray casts into the scene.
     """
@@ -212,6 +225,7 @@ class ILD1402Emulator(Emulator):
         self.corrupted_bytes = 0
         self.scrambled_bytes = 0
         self.deaf_bytes = 0
+        self.overrun_bytes = 0
         self.scene_evaluations = 0
 
     # -- public helpers -------------------------------------------------------------------
@@ -527,6 +541,8 @@ class ILD1402Emulator(Emulator):
             raw = np.where(self.rng.random(ks.size) < o.error_prob, 16376, raw)
         if not self.laser_on:
             raw = np.full(ks.size, p.STATUS_VALUES[p.Status.NO_OBJECT])
+        if o.pattern == "counter":
+            raw = ks % COUNTER_MODULO
         out = raw[ks % run.divisor == 0]
         self.skipped_cycles += ks.size - out.size
         if not out.size:
@@ -535,7 +551,23 @@ class ILD1402Emulator(Emulator):
         self.sent_values += out.size
         data = (p.encode_values(out) if self.output_format == "binary"
                 else p.encode_ascii_values(out))
-        self._write(self._damage(data), timeout_s=0.005)
+        self._write(self._overrun(self._damage(data)), timeout_s=0.005)
+
+    def _overrun(self, data: bytes) -> bytes:
+        """What of ``data`` fits in the host's receive buffer (``rx_buffer_bytes``)."""
+        cap = self.options.rx_buffer_bytes
+        if cap is None or self._slave_fd is None:
+            return data
+        try:
+            unread = struct.unpack("i", fcntl.ioctl(self._slave_fd, termios.FIONREAD,
+                                                    b"\0\0\0\0"))[0]
+        except OSError:
+            return data
+        room = max(0, cap - unread)
+        if room >= len(data):
+            return data
+        self.overrun_bytes += len(data) - room
+        return data[:room]
 
     def _truth(self, run: _Run, ks: np.ndarray, j_max: int) -> tuple[np.ndarray, np.ndarray]:
         """True distance (mm) at cycles ``ks``, interpolated between exact scene values,
@@ -616,3 +648,51 @@ def _same_pose(a: Any, b: Any) -> bool:
     return bool(np.array_equal(a.position_mm, b.position_mm)
                 and np.array_equal(a.rotation, b.rotation)
                 and np.array_equal(np.asarray(a.flexion), np.asarray(b.flexion)))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the emulated sensor in its own process, as a real one is outside the recorder.
+
+    ``python -m devices.ild1402.emulator "seed=1&rx_buffer_bytes=4096"`` prints one JSON
+    line ``{"url": <pseudo-terminal path>}``, serves until SIGTERM, SIGINT or the end of its
+    standard input, then prints one JSON line of what it sent (``sent_values``,
+    ``overrun_bytes``, and the last output run's ``t0_s`` (host monotonic s of cycle 0,
+    the same clock in every process), ``rate_hz``, ``divisor``, ``drift_ppm``).
+    """
+    import argparse
+    import json
+    import signal
+    import sys
+    import threading
+    from urllib.parse import parse_qsl
+
+    ap = argparse.ArgumentParser(prog="python -m devices.ild1402.emulator",
+                                 description="An emulated ILD1402 on a pseudo-terminal.")
+    ap.add_argument("options", nargs="?", default="",
+                    help="sim://ild1402 options as a URL query, e.g. seed=1&pattern=counter")
+    args = ap.parse_args(argv)
+    em = ILD1402Emulator(dict(parse_qsl(args.options)), device="laser")
+    done = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: done.set())
+
+    def _until_eof() -> None:
+        sys.stdin.read()
+        done.set()
+
+    threading.Thread(target=_until_eof, daemon=True).start()
+    print(json.dumps({"url": em.start()}), flush=True)
+    done.wait()
+    run = em.last_run
+    stats = {"sent_values": em.sent_values, "overrun_bytes": em.overrun_bytes,
+             "dropped_bytes": em.dropped_bytes,
+             "t0_s": run.t0_s if run else None, "run_sent": run.sent if run else 0,
+             "rate_hz": run.rate_hz if run else None, "divisor": run.divisor if run else None,
+             "drift_ppm": em.drift * 1e6}
+    em.stop()
+    print(json.dumps(stats), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
