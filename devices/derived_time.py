@@ -67,6 +67,7 @@ _SKEW_AFTER_S = 20.0
 @dataclass
 class _Batch(Generic[T]):
     items: list[T]
+    rel: list[int]  # index of each item less ``first`` (non-decreasing, from 0)
     first: int      # provisional index of items[0] (corrections so far included)
     host_ns: int
     breaks: list[int]  # [values the parser counted lost before items[0]], or []
@@ -131,27 +132,39 @@ class ArrivalIndexer(Generic[T]):
             return
         if self._first_host is None:
             self._first_host = host_ns
-        items: list[T] = []
+        run: list[T] = []
+        rel: list[int] = []
         jump = 0
+        cont = False
         for pidx, item in values:
-            gap = pidx - self._last_parser - 1 if self._last_parser is not None else 0
-            if gap > 0 and items:  # a break: the values after it start a new batch
-                self._append(items, host_ns, jump)
-                items = []
+            last = self._last_parser
+            gap = pidx - last - 1 if last is not None else 0
+            if gap > 0 and run:  # a break: the values after it start a new batch
+                self._append(run, rel, host_ns, jump, cont=cont)
+                run, rel = [], []
             if gap > 0:
                 jump = gap
-            items.append(item)
+            if not run:
+                # several items of one index (a trakSTAR cycle's sensors) may straddle reads
+                cont = last is not None and pidx == last
+                rel.append(0)
+            else:
+                rel.append(rel[-1] + (pidx != last))
+            run.append(item)
             self._last_parser = pidx
-        self._append(items, host_ns, jump)
+        self._append(run, rel, host_ns, jump, cont=cont)
         self._decide()
 
-    def _append(self, items: list[T], host_ns: int, parser_gap: int) -> None:
-        """Hold a run of values; ``parser_gap``: values the parser counted lost before."""
+    def _append(self, items: list[T], rel: list[int], host_ns: int, parser_gap: int, *,
+                cont: bool) -> None:
+        """Hold a run of values; ``parser_gap``: values the parser counted lost before it;
+        ``cont``: its first item has the index of the previous run's last."""
         self._next += parser_gap
         self.parser_dropped += parser_gap
-        self._pending.append(_Batch(items, self._next, host_ns,
+        first = self._next - 1 if cont else self._next
+        self._pending.append(_Batch(items, rel, first, host_ns,
                                     [parser_gap] if parser_gap else []))
-        self._next += len(items)
+        self._next = first + rel[-1] + 1
 
     def pop_ready(self, now_ns: int, *, flush: bool = False) -> list[tuple[int, T]]:
         """Values whose index is final: (index, item), in order.
@@ -167,8 +180,8 @@ class ArrivalIndexer(Generic[T]):
         pending = self._pending
         while pending and (flush or now_ns - pending[0].host_ns >= self.hold_ns):
             b = pending.popleft()
-            out.extend((b.first + k, item) for k, item in enumerate(b.items))
-            last = b.first + len(b.items) - 1
+            out.extend((b.first + r, item) for r, item in zip(b.rel, b.items, strict=True))
+            last = b.first + b.rel[-1]
             self._model.add(round(last * self.period_ns), b.host_ns)
             assert self._first_host is not None
             self._fitted_ns = b.host_ns - self._first_host
@@ -193,7 +206,7 @@ class ArrivalIndexer(Generic[T]):
         is used once it has seen ``_SKEW_AFTER_S`` of arrivals, before that the nominal
         rate (a young fit's rate is noisier than any oscillator's error).
         """
-        last = b.first + len(b.items) - 1
+        last = b.first + b.rel[-1]
         return (b.host_ns - self._scale * last * self.period_ns) / self.period_ns
 
     def _decide(self) -> None:
@@ -235,15 +248,17 @@ class ArrivalIndexer(Generic[T]):
 
     def _undo_phantom(self, late: list[float], released: list[float]) -> None:
         """Values after a parser break arrived before they could have been measured (by
-        the lost values it counted): the break lost nothing. Undo its count."""
+        the lost values it counted): the break lost nothing. Undo its count. Needs
+        ``_REFERENCE_S`` of arrivals before the break (none in the stream's first second)."""
         pending = self._pending
         newest = pending[-1].host_ns
+        oldest = self._released[0][0] if self._released else pending[0].host_ns
         for i, b in enumerate(pending):
             if not b.breaks or newest - b.host_ns < self.confirm_ns / 2:
                 continue
+            if b.host_ns - oldest < _REFERENCE_S * 1e9:
+                continue  # too little before it to know the floor (the stream's start)
             before = late[:i] + released
-            if not before:
-                continue
             after = math.floor(min(late[i:]) - min(before) + 0.5)
             if after < 0 and min(late[i:]) - min(before) <= -_MIN_EARLY:
                 undo = min(-after, b.breaks[0])
@@ -278,8 +293,10 @@ class ArrivalIndexer(Generic[T]):
         pending = self._pending
         b = pending[batch]
         if 0 < pos < len(b.items):  # split the batch at the gap
-            tail: _Batch[T] = _Batch(b.items[pos:], b.first + pos, b.host_ns, [])
-            b.items = b.items[:pos]
+            cut = b.rel[pos]
+            tail: _Batch[T] = _Batch(b.items[pos:], [r - cut for r in b.rel[pos:]],
+                                     b.first + cut, b.host_ns, [])
+            b.items, b.rel = b.items[:pos], b.rel[:pos]
             batch += 1
             pending.insert(batch, tail)
         elif pos >= len(b.items):

@@ -34,6 +34,22 @@ def read_for(dev: Device, seconds: float) -> list[Sample]:
     return out
 
 
+def read_and_stop(dev: Device, seconds: float) -> list[Sample]:
+    """Every sample a started device gives within ``seconds``, then what it hands over when
+    stopped: drivers that number values from arrival times (:mod:`devices.derived_time`)
+    hold them ~1.5 s. The device is stopped (still open) afterwards."""
+    out = read_for(dev, seconds)
+    dev.stop()
+    while True:
+        try:
+            s = dev.read(0.0)
+        except DeviceError:  # nothing held any more
+            return out
+        if s is None:
+            return out
+        out.append(s)
+
+
 class DeviceContract:
     """Checks of the device contract; subclasses name the plugin and the URL."""
 

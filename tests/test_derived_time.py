@@ -125,3 +125,24 @@ def test_a_stalled_reader_with_overflow_declares_the_loss_after_the_buffer() -> 
     idx, out = _run(reads)
     assert idx.dropped == true_lost
     assert all(i == j for i, j in out), [(i, j) for i, j in out if i != j][:3]
+
+
+def test_several_items_of_one_cycle_share_its_index_across_reads() -> None:
+    """A trakSTAR cycle is one record per sensor; a read may end between them."""
+    reads = _arrivals(6000, lose=(3000, 25))
+    split: list[tuple[int, list[tuple[int, int]]]] = []
+    carry: list[tuple[int, int]] = []
+    for k, (host, js) in enumerate(reads):
+        items = carry + [(j, sensor) for j in js for sensor in (0, 1)]
+        carry = [items.pop()] if k % 2 else []  # the cycle's second record comes later
+        split.append((host, items))
+    idx: ArrivalIndexer[tuple[int, int]] = ArrivalIndexer(RATE, stream="pose")
+    out: list[tuple[int, tuple[int, int]]] = []
+    parser = {j: k for k, j in enumerate(sorted({j for _, js in reads for j in js}))}
+    for host, items in split:  # the parser saw nothing of the loss: contiguous cycles
+        idx.push([(parser[j], (j, sensor)) for j, sensor in items], host)
+        out.extend(idx.pop_ready(host))
+    out.extend(idx.pop_ready(0, flush=True))
+    assert idx.dropped == 25
+    assert len(out) == 2 * (6000 - 25) - len(carry)
+    assert all(i == j for i, (j, _) in out)

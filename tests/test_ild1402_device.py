@@ -17,7 +17,6 @@ import pytest
 from devices.base import Device, Sample
 from devices.errors import (
     DeviceDisconnectedError,
-    DeviceError,
     DeviceNotFoundError,
     DeviceProtocolError,
     DeviceTimeoutError,
@@ -28,23 +27,14 @@ from devices.ild1402.device import ILD1402
 from devices.ild1402.emulator import ILD1402Emulator
 from devices.registry import get_plugin
 from devices.sim.scene import TrialSpec
-from tests.device_contract import DeviceContract
+from tests.device_contract import DeviceContract, read_and_stop
 from tests.device_contract import read_for as _read_started
 
 
 def read_for(dev: Device, seconds: float) -> list[Sample]:
-    """Every value the sensor sent within ``seconds``: the driver holds values ~1.5 s to
-    number them from their arrival times, and hands the rest over on ``stop``."""
-    out = _read_started(dev, seconds)
-    dev.stop()
-    while True:
-        try:
-            s = dev.read(0.0)
-        except DeviceError:  # nothing held any more
-            return out
-        if s is None:
-            return out
-        out.append(s)
+    """Every value sent within ``seconds``: the driver holds values ~1.5 s to number them
+    from their arrival times, and hands the rest over on ``stop``."""
+    return read_and_stop(dev, seconds)
 
 
 class TestILD1402Contract(DeviceContract):
@@ -310,7 +300,7 @@ def test_a_silent_sensor_counts_as_gone_and_is_configured_again() -> None:
         em.run = None
         t0 = time.monotonic()
         with pytest.raises(DeviceDisconnectedError, match="data_timeout_s"):
-            for _ in range(40):
+            for _ in range(100_000):  # the values held before the silence come first
                 dev.read(0.1)
         assert time.monotonic() - t0 < 2
         dev.reconnect()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from devices.base import Sample
+from devices.base import Device, Sample
 from devices.errors import (
     DeviceDisconnectedError,
     DeviceError,
@@ -24,10 +24,13 @@ from devices.registry import get_plugin
 from devices.sim.scene import Scene, TrialSpec
 from devices.trakstar import protocol as p
 from devices.trakstar.emulator import TrakStarEmulator, UsbStandIn
-from tests.device_contract import DeviceContract, read_for
+from tests.device_contract import DeviceContract, read_and_stop, read_for
 
 
 class TestTrakStarContract(DeviceContract):
+    def read_for(self, dev: Device, seconds: float) -> list[Sample]:
+        return read_and_stop(dev, seconds)  # STREAM records are held ~1.5 s to be numbered
+
     PLUGIN = "trakstar"
     URL = "sim://trakstar?seed=1"
     SETTINGS: dict[str, Any] = {}
@@ -95,7 +98,7 @@ def test_noise_free_poses_match_the_scene_in_both_formats(scene: Scene, fmt: str
     with quick(name, "sim://trakstar?seed=2&noise_mm=0&noise_deg=0&drift_ppm=200",
                {"format": fmt, "rate_hz": 120}, sim=scene) as dev:
         dev.start()
-        poses = by_stream(read_for(dev, 0.8))["pose"]
+        poses = by_stream(read_and_stop(dev, 0.8))["pose"]
     assert len(poses) > 40
     assert all(s.device_time_derived for s in poses)
     assert [s.device_time_ns for s in poses[:3]] == [round(s.seq * 1e9 / 120) for s in poses[:3]]
@@ -109,7 +112,7 @@ def test_noise_free_poses_match_the_scene_in_both_formats(scene: Scene, fmt: str
 def test_noise_is_the_data_sheets(scene: Scene) -> None:
     with quick("em-noise", "sim://trakstar?seed=4", {"rate_hz": 200}, sim=scene) as dev:
         dev.start()
-        poses = by_stream(read_for(dev, 1.2))["pose"]
+        poses = by_stream(read_and_stop(dev, 1.2))["pose"]
     pos_err, ang_err = errors_against_truth(poses, scene, "em-noise", 200.0)
     assert len(poses) > 120
     rms_mm = math.sqrt(float(np.mean(pos_err ** 2)))
@@ -124,7 +127,7 @@ def test_two_sensors_in_group_mode(scene: Scene) -> None:
     with quick("em-two", url, {"sensors": [2, 0], "rate_hz": 100}, sim=scene) as dev:
         names = [s.name for s in dev.describe()]
         dev.start()
-        got = by_stream(read_for(dev, 0.8))
+        got = by_stream(read_and_stop(dev, 0.8))
         emulator = dev.transport.emulator
     assert names == ["pose", "pose2", "status", "transform"]
     assert emulator.engine.group and emulator.engine.stream is None  # stopped on close
@@ -146,7 +149,7 @@ def test_point_mode_polls_at_the_rate_and_reads_the_error_code(scene: Scene) -> 
                                  "format": "position_angles", "sensors": [0, 1]},
                sim=scene) as dev:
         dev.start()
-        got = by_stream(read_for(dev, 1.0))
+        got = by_stream(read_and_stop(dev, 1.0))
         commands = list(dev.transport.emulator.engine.stats.commands)
     poses = got["pose"]
     assert 35 <= len(poses) <= 56, len(poses)
@@ -170,7 +173,7 @@ def test_transform_stream_and_a_rotated_transmitter(scene: Scene) -> None:
            "&tx_azimuth_deg=90&tx_roll_deg=20")
     with quick("em-tx", url, {"transmitter_to_arm": tx, "rate_hz": 100}, sim=scene) as dev:
         dev.start()
-        got = by_stream(read_for(dev, 0.6))
+        got = by_stream(read_and_stop(dev, 0.6))
     (transform,) = got["transform"]
     tp = transform.payload
     assert (tp["parent"], tp["child"]) == ("arm", "transmitter")
@@ -199,7 +202,7 @@ def test_oscillator_drift_shows_in_the_derived_device_time() -> None:
     url = "sim://trakstar?seed=9&drift_ppm=1000&burst_min_ms=0&burst_max_ms=0"
     with quick("em-drift", url, {"rate_hz": 200}) as dev:
         dev.start()
-        poses = by_stream(read_for(dev, 2.0))["pose"]
+        poses = by_stream(read_and_stop(dev, 2.0))["pose"]
     # The lower envelope of arrival against device time, as the session fits it: a least-
     # squares slope over 2 s is pulled by a loaded host's scheduling delays (seen: 2763 ppm).
     from acquire.clock import ClockModel
@@ -225,7 +228,7 @@ def test_usb_path_through_the_real_transport(monkeypatch: pytest.MonkeyPatch,
         assert type(dev.transport).__name__ == "UsbTransport"
         assert standin.configuration == 1
         dev.start()
-        poses = by_stream(read_for(dev, 1.0))["pose"]
+        poses = by_stream(read_for(dev, 2.5))["pose"]  # records are held ~1.5 s
         assert len(poses) > 150 * 0.6
         err, _ = errors_against_truth(poses, scene, "em-usb", 150.0)
         assert err.max() < 0.2
@@ -254,7 +257,7 @@ def test_unplug_and_replug_on_the_same_path() -> None:
             dev.reconnect()
         emulator.replug()
         dev.reconnect()
-        got = by_stream(read_for(dev, 0.5))
+        got = by_stream(read_and_stop(dev, 0.5))
     assert len(got["pose"]) > 20
     assert got["transform"], "the transform is published again after a reconnect"
 
@@ -277,7 +280,7 @@ def test_the_urls_baud_rate_wins() -> None:
     try:
         with quick("em-57k", f"serial://{path}?baudrate=57600", {"rate_hz": 60}) as dev:
             dev.start()
-            assert by_stream(read_for(dev, 0.5))["pose"]
+            assert by_stream(read_and_stop(dev, 0.5))["pose"]
     finally:
         emulator.stop()
     assert emulator.engine is not None and emulator.engine.stats.framing_errors == 0
@@ -287,7 +290,7 @@ def test_damaged_link_never_crashes_and_shows_gaps(scene: Scene) -> None:
     url = "sim://trakstar?seed=13&drop_byte_prob=0.003&corrupt_byte_prob=0.003&noise_mm=0"
     with quick("em-bad", url, {"rate_hz": 240, "sensors": [0, 1]}, sim=scene) as dev:
         dev.start()
-        got = by_stream(read_for(dev, 1.5))
+        got = by_stream(read_and_stop(dev, 1.5))
         link = got["status"][-1].payload["link"]
     poses = got["pose"]
     seqs = [s.seq for s in poses]

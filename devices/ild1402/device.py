@@ -483,7 +483,7 @@ class ILD1402(Device):
             host_ns = time.monotonic_ns()
             if not data:
                 self._check_silence()
-                return ()
+                return self._samples(self._indexer.pop_ready(host_ns))
             events = self._parser.feed(data)
         values: list[tuple[int, tuple[int, int]]] = []
         for ev in events:

@@ -27,8 +27,12 @@ in metres by the schema), ``status`` (JSON, one per measurement cycle: which sen
 their error code or quality where the source gives one, link counters) and ``transform``
 (``foxglove.FrameTransform`` transmitter to arm, published at start). Bird records carry no
 time: device time is the measurement index over the measurement rate read back from the unit
-(``device_time_derived``), host time is when the bytes arrived. A record lost or broken on the
-link leaves a gap in ``seq``.
+(``device_time_derived``), host time is when the bytes arrived. A record broken on the link
+leaves a gap in ``seq``; in STREAM mode, cycles are numbered by
+:class:`devices.derived_time.ArrivalIndexer` from their arrival times, so records lost whole
+(a serial overrun) advance ``seq`` too (with a ``samples_lost`` event), and a stray byte costs
+nothing unless arrival times show a record missing. STREAM records reach ``read`` about 1.5 s
+after they arrive; ``stop`` hands over the rest.
 
 Not confirmed by a 3D Guidance manual and therefore settings: ``rts_low``, the quaternion's
 direction (``quaternion``), the use of the ATC3DG record time (``atc3dg_time``), and the
@@ -47,6 +51,7 @@ from typing import Any, ClassVar, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
+from devices.derived_time import ArrivalIndexer
 from devices.errors import (
     DeviceError,
     DeviceInitError,
@@ -201,6 +206,9 @@ class TrakStar(Device):
         self._pose_schema = pose_in_frame()
         self._transform_schema = frame_transform()
         self._rate_hz = float(s.rate_hz)
+        #: Numbers STREAM cycles from their arrival times (records carry no counter).
+        self._indexer: ArrivalIndexer[tuple[p.Record, int]] = ArrivalIndexer(
+            self._rate_hz, stream="status")
         self._parser: p.RecordParser | None = None
         self._queued: list[Sample] = []
         self._attached: tuple[int, ...] = ()
@@ -415,6 +423,10 @@ class TrakStar(Device):
         if s.mode == "stream":
             sensors = self._attached if self._group else s.sensors
             self._parser = p.RecordParser(self._fmt, s.scale_in, sensors)
+            self._release_held()  # a reconnect: what the last run held is still recorded
+            events = self._indexer.pop_events()
+            self._indexer = ArrivalIndexer(self._rate_hz, stream="status")  # rate as read back
+            self._indexer._events.extend(events)
             self.transport.write(p.stream() if self._group else p.stream(s.sensors[0]))
         else:
             self._t_start = self._next_poll = time.monotonic()
@@ -423,6 +435,7 @@ class TrakStar(Device):
         if self.settings.backend == "bird" and self.settings.mode == "stream":
             self.transport.write(p.stream_stop())
             self._drain()
+            self._release_held()
         self._queued.clear()
 
     def _close(self) -> None:
@@ -491,27 +504,40 @@ class TrakStar(Device):
 
     def _read_stream(self, timeout_s: float) -> list[Sample]:
         data = self.transport.read(65536, timeout_s)
-        if not data:
-            return []
         host_ns = time.monotonic_ns()
         assert self._parser is not None
+        wanted = set(self.settings.sensors)
+        if data:
+            records = [(rec.cycle, (rec, host_ns)) for rec in self._parser.feed(data)
+                       if rec.sensor in wanted]
+            self._indexer.push(records, host_ns)
+        return self._stream_samples(self._indexer.pop_ready(host_ns))
+
+    def _stream_samples(self, ready: list[tuple[int, tuple[p.Record, int]]]) -> list[Sample]:
+        """Samples of STREAM records whose cycle is final (numbered from arrival times)."""
         inverse = self.settings.quaternion == "transmitter_to_sensor"
         wanted = set(self.settings.sensors)
         out: list[Sample] = []
-        for rec in self._parser.feed(data):
-            if rec.sensor not in wanted:
-                continue
-            if self._open_cycle is not None and rec.cycle > self._open_cycle:
+        for cycle, (rec, host_ns) in ready:
+            if self._open_cycle is not None and cycle > self._open_cycle:
                 out.append(self._close_cycle())
-            out.append(self._pose(rec.sensor, rec.cycle, self._cycle_ns(rec.cycle), host_ns,
+            out.append(self._pose(rec.sensor, cycle, self._cycle_ns(cycle), host_ns,
                                   rec.position_mm, rec.orientation_xyzw(inverse=inverse)))
             if self._open_cycle is None:
-                self._open_cycle = rec.cycle
+                self._open_cycle = cycle
                 self._open_host_ns = host_ns
             self._open_seen.add(rec.sensor)
             if self._open_seen >= wanted:
                 out.append(self._close_cycle())
         return out
+
+    def pop_events(self) -> list[dict[str, Any]]:
+        """Gaps found from arrival times (``samples_lost``), for the session's events."""
+        return self._indexer.pop_events()
+
+    def _release_held(self) -> None:
+        """Hand the records still held for numbering to ``read`` (stop, reconnect)."""
+        self._pending.extend(self._stream_samples(self._indexer.pop_ready(0, flush=True)))
 
     def _next_cycle(self, timeout_s: float) -> int | None:
         """Pace host-driven reads at the measurement rate: the cycle to read now, or None."""
