@@ -321,7 +321,19 @@ def test_dropped_bytes_cost_one_value_each_and_show_as_gaps() -> None:
     assert dropped > 5
     assert dropped - 3 <= gaps <= dropped
     assert abs(len(samples) + gaps - sent) <= 3
-    assert all(p.is_valid_value(s.payload["raw"]) for s in samples)
+    assert all(0 <= s.payload["raw"] <= p.MAX_VALUE for s in samples)
+
+
+def test_a_sensor_stuck_on_an_undefined_code_stays_alive_and_says_so() -> None:
+    """Issue 13: 16378 (not in the ILD1402's table) was dropped as line loss, so a sensor
+    sending it continuously timed out. It is a status with its raw value."""
+    with _make("sim://ild1402?seed=5&boot_ms=0&fixed_value=16378", data_timeout_s=0.5) as dev:
+        dev.start()
+        samples = read_for(dev, 1.0)
+    assert len(samples) > 1500 * 0.5
+    assert {s.payload["status"] for s in samples} == {"unknown_code"}
+    assert {s.payload["raw"] for s in samples} == {16378}
+    assert all(s.payload["distance_mm"] is None for s in samples)
 
 
 def test_corrupted_bytes_never_crash_the_driver() -> None:
@@ -332,7 +344,8 @@ def test_corrupted_bytes_never_crash_the_driver() -> None:
         stats = dev.parser_stats
     assert len(samples) > 1500 * 0.5
     assert stats["lost_values"] > 10 and stats["garbage_bytes"] > 10
-    assert all(p.is_valid_value(s.payload["raw"]) for s in samples)
+    assert all(0 <= s.payload["raw"] <= p.MAX_VALUE for s in samples)
+    assert all(p.status_of(s.payload["raw"]).value == s.payload["status"] for s in samples)
     assert all((s.payload["distance_mm"] is None) == (s.payload["status"] != "ok")
                for s in samples)
 

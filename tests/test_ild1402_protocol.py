@@ -49,10 +49,15 @@ def test_error_codes_are_a_status_never_a_distance(raw: int, status: p.Status) -
 
 
 @pytest.mark.parametrize("raw", [16368, 16369, 16371, 16378, 16383])
-def test_undefined_codes_are_refused(raw: int) -> None:
+def test_undefined_codes_are_flagged_never_dropped(raw: int) -> None:
+    """Issue 13: 16368, or 16378 (the ILD1700's "external laser off"), are outside the
+    ILD1402's table: a status of their own, with the raw value kept, never a lost value."""
     assert not p.is_valid_value(raw)
-    with pytest.raises(ValueError, match=str(raw)):
-        p.status_of(raw)
+    assert p.status_of(raw) is p.Status.UNKNOWN_CODE
+    assert p.distance_mm(raw) is None
+    hand_made = bytes([0x80 | (raw >> 7), raw & 0x7F]) * 3  # H = 1 D13..D7, L = 0 D6..D0
+    words = _words(p.StreamParser().feed(hand_made + bytes([0x80, 0x01])))
+    assert [(w.raw, w.lost_before) for w in words] == [(raw, 0)] * 3 + [(1, 0)]
 
 
 def test_targets_out_of_range_become_the_sensors_error_codes() -> None:
@@ -256,13 +261,11 @@ def _words(events: list[p.Event]) -> list[p.Word]:
 
 
 def _oracle(data: bytes) -> list[int]:
-    """Every well-formed word (an H byte then an L byte, a defined value), left to right."""
+    """Every well-formed word (an H byte then an L byte), left to right."""
     out, i = [], 0
     while i + 1 < len(data):
         if data[i] & 0x80 and not data[i + 1] & 0x80:
-            raw = ((data[i] & 0x7F) << 7) | data[i + 1]
-            if p.is_valid_value(raw):
-                out.append(raw)
+            out.append(((data[i] & 0x7F) << 7) | data[i + 1])
             i += 2
         else:
             i += 1
@@ -306,7 +309,7 @@ def test_random_bytes_never_produce_a_value_that_was_not_sent(data: bytes,
     parser = p.StreamParser()
     got = [w.raw for w in _words(_feed(parser, data, cuts))]
     assert got == _oracle(data)
-    assert all(p.is_valid_value(v) for v in got)
+    assert all(0 <= v <= p.MAX_VALUE for v in got)
     assert parser.buffered <= 1
 
 

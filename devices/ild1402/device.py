@@ -70,14 +70,16 @@ DISTANCE_SCHEMA = json_schema(
                         "description": "distance from the sensor face along the beam, mm; "
                                        "null when status is not ok"},
         "status": {"type": "string", "enum": [s.value for s in p.Status],
-                   "description": "ok, or the sensor's error code for this measurement"},
+                   "description": "ok, the sensor's error code for this measurement, or "
+                                  "unknown_code (a code outside the ILD1402's table: see raw)"},
         "raw": {"type": "integer", "minimum": 0, "maximum": p.MAX_VALUE,
                 "description": "the sensor's 14-bit digital value"},
     },
     title="Micro-Epsilon optoNCDT ILD1402 distance",
 )
 
-_STATUS_NAME: dict[int, str] = {v: s.value for v, s in p.ERROR_VALUES.items()}
+_STATUS_NAME: dict[int, str] = {v: p.status_of(v).value
+                                 for v in range(p.MAX_DISTANCE_VALUE + 1, p.MAX_VALUE + 1)}
 #: Time to wait for the first answer of a sensor that just reset, s.
 _FIRST_QUERY_DELAY_S = 0.1
 _QUERY_REPEAT_S = 0.2

@@ -122,6 +122,8 @@ class ILD1402Options(EmulatorOptions):
     #: ``scene``: measure the scene; ``counter``: send the measuring cycle's number modulo
     #: ``COUNTER_MODULO`` as the value, so a test can tell which value each one is.
     pattern: Literal["scene", "counter"] = "scene"
+    #: Send this digital value for every measurement (a sensor stuck on a code), or None.
+    fixed_value: int | None = Field(None, ge=0, le=p.MAX_VALUE)
 
     @field_validator("baudrate")
     @classmethod
@@ -543,6 +545,8 @@ class ILD1402Emulator(Emulator):
             raw = np.full(ks.size, p.STATUS_VALUES[p.Status.NO_OBJECT])
         if o.pattern == "counter":
             raw = ks % COUNTER_MODULO
+        if o.fixed_value is not None:
+            raw = np.full(ks.size, o.fixed_value)
         out = raw[ks % run.divisor == 0]
         self.skipped_cycles += ks.size - out.size
         if not out.size:

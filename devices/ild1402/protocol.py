@@ -204,6 +204,10 @@ class Status(StrEnum):
     NOT_EVALUABLE = "not_evaluable"
     MOVING_TOWARDS = "moving_towards"
     MOVING_AWAY = "moving_away"
+    #: A value in the error range the ILD1402's table does not define (16368, 16378...):
+    #: kept with its raw value, never dropped (the ILD1700 lists 16378 as "external laser
+    #: off"; what the 1402 means by it is not documented).
+    UNKNOWN_CODE = "unknown_code"
 
 
 #: Error codes of the ILD1402 ([ILD] PDF p39; the ILD1700's table differs).
@@ -549,20 +553,18 @@ def is_valid_value(raw: int) -> bool:
 
 
 def status_of(raw: int) -> Status:
-    """The status of a digital value.
+    """The status of a digital value: ``ok``, a defined error code, or ``unknown_code``.
 
     Raises
     ------
     ValueError
-        For a value that is neither a distance nor a defined error code.
+        For a value outside the 14-bit range (0..16383).
     """
     if 0 <= raw <= MAX_DISTANCE_VALUE:
         return Status.OK
-    try:
-        return ERROR_VALUES[raw]
-    except KeyError:
-        raise ValueError(f"digital value {raw} is no distance and no ILD1402 error code") \
-            from None
+    if not 0 <= raw <= MAX_VALUE:
+        raise ValueError(f"digital value {raw} is outside 0..{MAX_VALUE}")
+    return ERROR_VALUES.get(raw, Status.UNKNOWN_CODE)
 
 
 def displacement_mm(raw: int | np.ndarray, measuring_range_mm: float) -> float | np.ndarray:
@@ -733,7 +735,8 @@ class StreamParser:
     orphan bytes is counted as ``ceil(k/2)`` lost values (one dropped byte, or one byte
     whose flag bit flipped, costs one value), reported as ``lost_before`` of the next value;
     in ASCII, ``ceil(k/6)``.
-    A word that decodes to an undefined error code (16368, 16369, 16371...) is broken too.
+    A word that decodes to an undefined error code (16368, 16378...) is a value like any
+    other (its status is ``unknown_code``): a sensor sending one continuously stays alive.
 
     What cannot be detected: the format has no checksum, so a flipped *data* bit (D0..D13)
     yields a value that differs from the one sent by that bit, and two adjacent bytes lost
@@ -797,12 +800,8 @@ class StreamParser:
                     self._orphan(1)
                     pos += 1
                     continue
-                raw = ((b & 0x7F) << 7) | b2
-                pos += 2
-                if 0 <= raw <= MAX_DISTANCE_VALUE or raw in ERROR_VALUES:
-                    out.append(Word(raw, self._take_lost()))
-                else:
-                    self._orphan(2)
+                pos += 2  # any framed value, even an undefined code (status unknown_code)
+                out.append(Word(((b & 0x7F) << 7) | b2, self._take_lost()))
                 continue
             if not binary and b in _ASCII_FIELD:
                 if pos + 6 > n:
@@ -905,4 +904,4 @@ def _ascii_value(buf: bytearray, pos: int) -> int | None:
     if not digits or any(c not in _DIGITS for c in digits):
         return None
     raw = int(digits)
-    return raw if is_valid_value(raw) else None
+    return raw if raw <= MAX_VALUE else None
