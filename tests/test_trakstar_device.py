@@ -404,3 +404,14 @@ def test_engine_refusals_read_back_as_error_codes(options: dict[str, Any], comma
     if code == 9:
         eng.receive(bytes([p.RUN]) + p.point(0), 0.0)
         assert len(eng.pump(0.0)) == 12
+
+
+def test_every_3d_guidance_unit_is_recognised_under_both_vendor_ids() -> None:
+    """Issue 13: public trakSTAR code (ATC3DGTracker's PointATC3DG.h) uses vendor 0x21E2
+    (Ascension) with products 4099 medSAFE, 4101 trakSTAR and 0x1008 driveBAY2, beside the
+    Cypress 0x04B4 seen with lsusb."""
+    ids = {(vid, pid): label for vid, pid, label in TrakStar.usb_ids}
+    for vid in (0x04B4, 0x21E2):
+        assert "trakSTAR" in ids[(vid, 4101)]
+        assert "medSAFE" in ids[(vid, 4099)]
+        assert "driveBAY2" in ids[(vid, 0x1008)]

@@ -7,8 +7,8 @@ Two backends:
     baud 8N1, no flow control, RTS low as the Flock-of-Birds code does -- [TOON]; the
     3D Guidance manual was not available, so the line settings stay URL options and
     ``rts_low`` a setting) or over the unit's USB bulk endpoints (``usb://04b4:1005``; the
-    USB ids of each unit are in :attr:`TrakStar.usb_ids`, and any other pair can be given in
-    the URL since the vendor id per unit is not confirmed).
+    USB ids of each unit, under both vendor ids seen in public code (0x04B4 and 0x21E2), are
+    in :attr:`TrakStar.usb_ids`; any other pair can be given in the URL).
 ``atc3dg``
     NDI's ATC3DG library through ctypes (:mod:`devices.trakstar.atc3dg`), when it is
     installed; the URL is not opened (the library finds the tracker itself).
@@ -191,9 +191,14 @@ class TrakStar(Device):
     emulator: ClassVar[str | None] = "devices.trakstar.emulator:TrakStarEmulator"
     default_url: ClassVar[str | None] = "sim://trakstar"
     usb_ids: ClassVar[tuple[tuple[int, int, str], ...]] = (
+        # Cypress 0x04B4 as lsusb shows it (roamlab/trakstar_python); Ascension 0x21E2 as
+        # public driver code uses it (ChristophJud/ATC3DGTracker, PointATC3DG.h)
         (0x04B4, 0x1005, "NDI/Ascension trakSTAR"),
         (0x04B4, 0x1003, "NDI/Ascension medSAFE"),
         (0x04B4, 0x1008, "NDI/Ascension driveBAY2"),
+        (0x21E2, 0x1005, "NDI/Ascension trakSTAR"),
+        (0x21E2, 0x1003, "NDI/Ascension medSAFE"),
+        (0x21E2, 0x1008, "NDI/Ascension driveBAY2"),
     )
     settings: TrakStarSettings
 
