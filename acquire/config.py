@@ -10,7 +10,9 @@ started when the rig is invalid.
 from __future__ import annotations
 
 import logging
+import os
 import re
+import string
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +30,23 @@ from pydantic import (
 
 log = logging.getLogger(__name__)
 
+#: Largest rig file read, bytes: a rig is a page of text (issue 13: a 50 MB file took minutes).
+MAX_RIG_BYTES = 1 << 20
+#: Most devices in one rig.
+MAX_DEVICES = 256
+#: Deepest nesting of mappings and lists (PyYAML's composer is recursive).
+MAX_DEPTH = 64
+#: Most values (keys, scalars, collections) the document may expand to, aliases included
+#: (issue 13: an alias bomb under 1 KB expands to hundreds of millions).
+MAX_NODES = 50_000
+#: Fields of the file-name template.
+TEMPLATE_FIELDS = ("date", "time", "rig", "n")
+#: Format specs allowed for ``{n}``: a width, zero-padded or not (``{n:03d}``).
+_N_SPEC = re.compile(r"^0?[1-9]?d?$")
+
 __all__ = [
+    "MAX_DEVICES",
+    "MAX_RIG_BYTES",
     "BlockConfig",
     "DeviceConfig",
     "LoadedRig",
@@ -82,16 +100,51 @@ class SessionConfig(_Strict):
     @field_validator("filename")
     @classmethod
     def _template(cls, value: str) -> str:
-        try:
-            value.format(date="d", time="t", rig="r", n=1)
-        except (KeyError, IndexError, ValueError) as err:
-            raise ValueError(
-                f"filename template {value!r} is invalid (unknown field {err}); "
-                "use the fields {date}, {time}, {rig} and {n}"
-            ) from None
-        if not value.endswith(".mcap"):
-            raise ValueError(f"filename {value!r} must end in .mcap")
-        return value
+        return check_filename_template(value)
+
+
+def check_filename_template(value: str) -> str:
+    """Check that a session file-name template makes a plain file name; return it.
+
+    Issue 13: ``../../x/{n}.mcap`` wrote outside ``session.output``, an absolute template
+    overrode ``--out``, and ``{n:>99999}`` gave an OSError traceback.
+
+    Raises
+    ------
+    ValueError
+        Naming what is wrong: a separator, an unknown field, a format spec other than a width
+        of ``{n}``, or a name that is empty or hidden.
+    """
+    fields = ", ".join("{" + f + "}" for f in TEMPLATE_FIELDS)
+    try:
+        parts = list(string.Formatter().parse(value))
+    except ValueError as err:
+        raise ValueError(f"filename template {value!r} is invalid ({err}); use the fields "
+                         f"{fields}") from None
+    for literal, name, spec, conversion in parts:
+        if any(sep in literal for sep in ("/", "\\", "\0", os.sep)) or os.path.isabs(value):
+            raise ValueError(f"filename {value!r} is a file name, not a path: no separator "
+                             "('/' or '\\') and no absolute path; choose the folder with "
+                             "session.output or --out")
+        if name is None:
+            continue
+        if name not in TEMPLATE_FIELDS:
+            raise ValueError(f"filename template {value!r} is invalid (unknown field "
+                             f"{{{name}}}); use the fields {fields}")
+        if conversion or (spec and not (name == "n" and _N_SPEC.match(spec))):
+            raise ValueError(f"filename template {value!r}: the format "
+                             f"'{{{name}{'!' + conversion if conversion else ''}"
+                             f"{':' + spec if spec else ''}}}' is not allowed; {{n}} takes a "
+                             "width such as {n:03d}, the other fields none")
+    if not value.endswith(".mcap"):
+        raise ValueError(f"filename {value!r} must end in .mcap")
+    example = value.format(date="2026-01-01", time="120000", rig="rig", n=1)
+    if example == ".mcap":
+        raise ValueError(f"filename {value!r} gives an empty name before .mcap")
+    if example.startswith("."):
+        raise ValueError(f"filename {value!r} gives a hidden file ({example}); start it "
+                         "with a letter, a digit or a field")
+    return value
 
 
 class SceneConfig(_Strict):
@@ -172,7 +225,7 @@ class RigConfig(_Strict):
     description: str = ""
     session: SessionConfig = Field(default_factory=SessionConfig)
     scene: SceneConfig | None = None
-    devices: list[DeviceConfig] = Field(min_length=1)
+    devices: list[DeviceConfig] = Field(min_length=1, max_length=MAX_DEVICES)
     protocol: ProtocolConfig | None = None
     validation: list[ValidationConfig] = Field(default_factory=list)
 
@@ -326,8 +379,16 @@ def parse_rig(text: str, *, file: str = "<rig>", check_plugins: bool = True) -> 
     RigError
         With every problem found, each naming file:line:column.
     """
+    if len(text) > MAX_RIG_BYTES:
+        raise RigError([RigIssue(file, 1, 1, "", _too_big(len(text)))])
+    bounded = _check_bounds(text, file)
+    if bounded is not None:
+        raise RigError([bounded])
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except RecursionError:  # _check_bounds keeps the nesting shallow; a safety net
+        raise RigError([RigIssue(file, 1, 1, "", f"nested deeper than {MAX_DEPTH} levels")]) \
+            from None
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
         line, col = (mark.line + 1, mark.column + 1) if mark else (1, 1)
@@ -347,6 +408,11 @@ def parse_rig(text: str, *, file: str = "<rig>", check_plugins: bool = True) -> 
     if not isinstance(data, dict):
         raise RigError([RigIssue(file, 1, 1, "", f"a rig is a mapping of keys, found "
                                  f"{type(data).__name__}")])
+    devices = data.get("devices")
+    if isinstance(devices, list) and len(devices) > MAX_DEVICES:  # before any plugin check
+        line, col = _lookup(marks, ("devices",))
+        raise RigError([RigIssue(file, line, col, "devices", f"{len(devices)} devices; a rig "
+                                 f"has at most {MAX_DEVICES}")])
     try:
         config: RigConfig | None = RigConfig.model_validate(data)
     except ValidationError as err:
@@ -356,6 +422,83 @@ def parse_rig(text: str, *, file: str = "<rig>", check_plugins: bool = True) -> 
     if issues or config is None:
         raise RigError(sorted(issues, key=lambda i: (i.line, i.column)))
     return LoadedRig(config, None, text, marks)
+
+
+def _too_big(n_bytes: int) -> str:
+    return (f"the rig is {n_bytes / 2**20:.1f} MiB; a rig file is at most "
+            f"{MAX_RIG_BYTES // 2**20} MiB of text (is this the right file?)")
+
+
+def _check_bounds(text: str, file: str) -> RigIssue | None:
+    """Nesting, self-reference, expanded size and the number of devices, from PyYAML's
+    (non-recursive) event stream before anything is built: an alias bomb, ``x: &a [*a]``,
+    5000 nested lists or 20 000 devices are refused in milliseconds instead of exhausting
+    memory, the stack or minutes."""
+    bounds = _Bounds()
+    try:
+        for ev in yaml.parse(text, Loader=yaml.SafeLoader):
+            msg = bounds.feed(ev)
+            if msg:
+                return RigIssue(file, ev.start_mark.line + 1, ev.start_mark.column + 1,
+                                bounds.key, msg)
+    except yaml.YAMLError:
+        return None  # reported with its place by yaml.compose
+    return None
+
+
+class _Bounds:
+    """State of :func:`_check_bounds`: one entry per open collection."""
+
+    def __init__(self) -> None:
+        #: per open collection: [values so far, anchor, children, is a mapping, last key]
+        self.open: list[list[Any]] = []
+        self.sizes: dict[str, int] = {}  # expanded size of each closed anchor
+        self.opened: set[str] = set()
+        self.key = ""
+
+    def _child(self, n: int) -> str | None:
+        """Count a finished child of ``n`` values in the enclosing collection."""
+        if not self.open:
+            return None
+        top = self.open[-1]
+        top[0] += n
+        top[2] += 1
+        if top[0] > MAX_NODES:
+            return (f"the rig expands to more than {MAX_NODES} values (YAML aliases "
+                    "repeating aliases?); a rig is a page of text: write it out plainly")
+        if len(self.open) == 2 and self.open[0][4] == "devices" and top[2] > MAX_DEVICES \
+                and not top[3]:
+            self.key = "devices"
+            return f"more than {MAX_DEVICES} devices; a rig has at most {MAX_DEVICES}"
+        return None
+
+    def feed(self, ev: yaml.Event) -> str | None:
+        if isinstance(ev, yaml.CollectionStartEvent):
+            if len(self.open) >= MAX_DEPTH:
+                return f"nested deeper than {MAX_DEPTH} levels"
+            self.open.append([0, ev.anchor, 0, isinstance(ev, yaml.MappingStartEvent), ""])
+            if ev.anchor:
+                self.opened.add(ev.anchor)
+            return None
+        if isinstance(ev, yaml.CollectionEndEvent):
+            count, anchor, *_ = self.open.pop()
+            if anchor:
+                self.sizes[anchor] = count + 1
+                self.opened.discard(anchor)
+            return self._child(count + 1)
+        if isinstance(ev, yaml.ScalarEvent):
+            if ev.anchor:
+                self.sizes[ev.anchor] = 1
+            top = self.open[-1] if self.open else None
+            if top is not None and top[3] and top[2] % 2 == 0:  # a mapping key
+                top[4] = ev.value
+            return self._child(1)
+        if isinstance(ev, yaml.AliasEvent):
+            if ev.anchor in self.opened:
+                return (f"the alias *{ev.anchor} refers to itself (inside &{ev.anchor}): a "
+                        "rig cannot be infinite")
+            return self._child(self.sizes.get(ev.anchor or "", 1))
+        return None
 
 
 def _items(data: Mapping[str, Any], key: str) -> list[tuple[int, dict[str, Any]]]:
@@ -390,8 +533,93 @@ def _cross_check(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any],
                 yield RigIssue(file, line, col, f"validation[{i}].{role}",
                                f"found '{ref}', but no device has that name; devices: "
                                f"{', '.join(names) or 'none'}")
+    yield from _check_urls(data, file, marks)
     if check_plugins:
         yield from _check_plugins(data, file, marks, key_marks)
+
+
+_PARITIES = {"N", "E", "O", "M", "S"}
+
+
+def _url_problem(parsed: Any, settings: Mapping[str, Any]) -> str | None:
+    """What ``record`` would refuse in a serial, tcp or udp URL (issue 13: ``check``
+    accepted no port, port 99999, parity=Q, baudrate=abc and contradicting bauds)."""
+    url = parsed.url
+    if parsed.scheme == "serial":
+        if not parsed.target:
+            return f"{url!r} names no port: give serial:///dev/ttyUSB0 (or a bare path)"
+        checks: list[tuple[str, Any]] = [
+            ("baudrate", lambda v: v.isdigit() and 0 < int(v) <= 20_000_000),
+            ("bytesize", lambda v: v in {"5", "6", "7", "8"}),
+            ("parity", lambda v: v.upper() in _PARITIES),
+            ("stopbits", lambda v: v in {"1", "1.5", "2"}),
+        ]
+        allowed = {"baudrate": "a whole number of baud such as 115200",
+                   "bytesize": "5, 6, 7 or 8", "parity": "N, E, O, M or S",
+                   "stopbits": "1, 1.5 or 2"}
+        for key, ok in checks:
+            v = parsed.one(key)
+            if v is not None and not ok(v.strip()):
+                return f"{key}={v!r} in {url!r}: use {allowed[key]}"
+        baud, want = parsed.one("baudrate"), settings.get("baudrate")
+        if baud is not None and want is not None and str(want) != baud.strip():
+            return (f"the URL sets baudrate={baud} but settings.baudrate is {want}; give the "
+                    "line speed once, or make both agree")
+    elif parsed.scheme in {"tcp", "udp"}:
+        host, colon, port = parsed.target.rpartition(":")
+        if not colon or not port:
+            return f"{url!r} has no port: expected {parsed.scheme}://HOST:PORT"
+        if not port.isdigit() or not 1 <= int(port) <= 65535:
+            return f"port {port} in {url!r} is outside 1..65535"
+        if not host.strip("[]"):
+            return f"{url!r} has no host: expected {parsed.scheme}://HOST:PORT"
+    return None
+
+
+def _port_key(parsed: Any) -> tuple[str, ...] | None:
+    """What identifies the port a URL opens, so that two devices cannot share one."""
+    if parsed.scheme == "serial" and parsed.target:
+        target = parsed.target
+        return ("serial", target.upper() if target.upper().startswith("COM")
+                else os.path.realpath(target))
+    if parsed.scheme in {"tcp", "udp"}:
+        host, _, port = parsed.target.rpartition(":")
+        return (parsed.scheme, host.strip("[]").lower(), port)
+    return None
+
+
+def _check_urls(data: Mapping[str, Any], file: str,
+                marks: Mapping[Path_, Any]) -> Iterator[RigIssue]:
+    """Transport URLs as ``record`` would open them; one port for two devices (defect 4)."""
+    from devices.errors import TransportURLError
+    from devices.transport import parse_url
+
+    used: dict[tuple[str, ...], tuple[int, str]] = {}
+    for i, dev in _items(data, "devices"):
+        url = dev.get("url")
+        if not isinstance(url, str):
+            continue
+        try:
+            parsed = parse_url(url)
+        except TransportURLError:
+            continue  # reported by the plugin checks
+        line, col = _lookup(marks, ("devices", i, "url"))
+        settings = dev.get("settings")
+        problem = _url_problem(parsed, settings if isinstance(settings, dict) else {})
+        if problem:
+            yield RigIssue(file, line, col, f"devices[{i}].url", problem)
+            continue
+        key = _port_key(parsed)
+        if key is None:
+            continue
+        if key in used:
+            j, other = used[key]
+            yield RigIssue(file, line, col, f"devices[{i}].url",
+                           f"port {parsed.target} is used twice: also by devices[{j}] "
+                           f"('{other}'); two devices on one port corrupt each other's "
+                           "stream: give each its own port")
+        else:
+            used[key] = (i, str(dev.get("name", "?")))
 
 
 def _check_plugins(data: Mapping[str, Any], file: str, marks: Mapping[Path_, Any],
@@ -451,6 +679,9 @@ def load_rig(path: str | Path, *, check_plugins: bool = True) -> LoadedRig:
     """
     p = Path(path)
     try:
+        size = p.stat().st_size
+        if size > MAX_RIG_BYTES:
+            raise RigError([RigIssue(str(p), 1, 1, "", _too_big(size))])
         text = p.read_text(encoding="utf-8")
     except OSError as err:
         raise RigError([RigIssue(str(p), 0, 0, "", f"cannot read the rig file: "

@@ -125,3 +125,98 @@ def test_empty_file_and_not_a_mapping(tmp_path: Path) -> None:
 def test_filename_template_is_checked() -> None:
     (msg,) = errors(GOOD + "session: {filename: '{subject}.mcap'}\n")
     assert "session.filename" in msg and "{date}" in msg
+
+
+# -- issue 13: inputs that could crash, hang or exhaust the machine -------------------------
+
+BOMB = "\n".join(
+    ["a: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
+    + [f"{c}: &{c} [{', '.join(['*' + p] * 9)}]" for p, c in zip("abcdefgh", "bcdefghi",
+                                                                 strict=True)]
+    + ["name: t", "devices: [{name: x, plugin: sim-signal}]"])
+
+
+def test_an_alias_bomb_is_refused_at_once() -> None:
+    """9 levels of 9 aliases expand to 9**9 (387 million) strings from under 1 KB."""
+    assert len(BOMB) < 1024
+    (msg,) = errors(BOMB)
+    assert msg.startswith("rig.yaml:") and "expands to more than" in msg and "alias" in msg
+
+
+def test_a_self_referencing_alias_is_refused() -> None:
+    (msg,) = errors("x: &a [*a]\n" + GOOD)
+    assert msg.startswith("rig.yaml:1:") and "refers to itself" in msg
+
+
+def test_deep_nesting_is_refused_without_a_recursion_error() -> None:
+    (msg,) = errors("x: " + "[" * 5000 + "]" * 5000 + "\n" + GOOD)
+    assert msg.startswith("rig.yaml:1:") and "nested deeper than" in msg
+
+
+def test_a_50_mb_rig_is_refused_by_size(tmp_path: Path) -> None:
+    big = tmp_path / "big.yaml"
+    big.write_text(GOOD + "description: '" + "x" * (50 * 2**20) + "'\n")
+    with pytest.raises(RigError, match="MiB"):
+        load_rig(big)
+
+
+def test_20000_devices_are_refused() -> None:
+    devices = "".join(f"  - {{name: d{i}, plugin: sim-signal}}\n" for i in range(20_000))
+    msgs = errors("name: t\ndevices:\n" + devices)
+    assert any("devices" in m and "at most" in m for m in msgs), msgs[:3]
+
+
+@pytest.mark.parametrize(("template", "says"), [
+    ("../../x/{n}.mcap", "separator"),
+    ("/tmp/{n}.mcap", "separator"),
+    ("sub\\\\{n}.mcap", "separator"),
+    ("{n:>99999}.mcap", "format"),
+    ("{date!r}.mcap", "format"),
+    ("{rig:10}.mcap", "format"),
+    (".mcap", "empty"),
+    (".{n}.mcap", "hidden"),
+    ("{user}.mcap", "unknown field"),
+])
+def test_filename_templates_are_file_names(template: str, says: str) -> None:
+    """Issue 13 defects 9 and 13: the template escaped the output folder, an absolute one
+    overrode --out, and a huge width gave an OSError traceback."""
+    msgs = errors(GOOD + f'session: {{filename: "{template}"}}\n')
+    assert len(msgs) == 1 and "session.filename" in msgs[0] and says in msgs[0], msgs
+
+
+@pytest.mark.parametrize("template", ["{date}_{time}_{rig}_{n:03d}.mcap", "{rig}-{n}.mcap",
+                                      "run_{n:04d}.mcap"])
+def test_documented_templates_are_accepted(template: str) -> None:
+    assert parse_rig(GOOD + f'session: {{filename: "{template}"}}\n')
+
+
+@pytest.mark.parametrize(("url", "says"), [
+    ("serial://", "no target"),
+    ("serial:///dev/ttyUSB0?parity=Q", "parity"),
+    ("serial:///dev/ttyUSB0?baudrate=abc", "baudrate"),
+    ("serial:///dev/ttyUSB0?baudrate=-5", "baudrate"),
+    ("serial:///dev/ttyUSB0?bytesize=9", "bytesize"),
+    ("serial:///dev/ttyUSB0?stopbits=3", "stopbits"),
+    ("tcp://localhost", "port"),
+    ("tcp://localhost:99999", "port"),
+    ("tcp://:4000", "host"),
+])
+def test_urls_that_record_would_refuse_are_refused_by_check(url: str, says: str) -> None:
+    msgs = errors(f"name: t\ndevices:\n  - {{name: laser, plugin: ild1402, url: '{url}'}}\n")
+    assert any("devices[0].url" in m and says in m for m in msgs), msgs
+
+
+def test_a_url_baud_contradicting_the_settings_is_refused() -> None:
+    msgs = errors("name: t\ndevices:\n  - {name: laser, plugin: ild1402, url: "
+                  "'serial:///dev/ttyUSB0?baudrate=9600', settings: {baudrate: 115200}}\n")
+    assert any("baudrate" in m and "9600" in m and "115200" in m for m in msgs), msgs
+
+
+def test_one_port_for_two_devices_is_refused(tmp_path: Path) -> None:
+    """Issue 13 defect 4: both streams corrupt each other and both exit 0."""
+    link = tmp_path / "ttyLASER"
+    link.symlink_to("/dev/null")
+    msgs = errors("name: t\ndevices:\n"
+                  "  - {name: laser, plugin: ild1402, url: /dev/null}\n"
+                  f"  - {{name: laser2, plugin: ild1402, url: 'serial://{link}'}}\n")
+    assert any("devices[1].url" in m and "devices[0]" in m and "twice" in m for m in msgs), msgs
