@@ -12,6 +12,7 @@ import contextlib
 import datetime as dt
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -30,6 +31,65 @@ REPO_RIGS = Path(__file__).resolve().parent.parent / "rigs"
 
 def _err(msg: str) -> None:
     print(f"touchrig: {msg}", file=sys.stderr)
+
+
+#: Largest |offset| import-mat accepts, s (about 116 days: far beyond any clock mismatch,
+#: and well inside the ns timestamps of the file).
+_MAX_OFFSET_S = 1e7
+
+
+def _positive_seconds(text: str) -> float:
+    """argparse type of ``--duration``: a positive, finite number of seconds."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a positive, finite number of seconds (e.g. 10 or 2.5)")
+    return value
+
+
+def _offset_seconds(text: str) -> float:
+    """argparse type of ``--offset``: a finite number of seconds within +-1e7."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and abs(value) <= _MAX_OFFSET_S):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a finite number of seconds within +-{_MAX_OFFSET_S:g}")
+    return value
+
+
+def _output_problem(out: Path) -> str | None:
+    """Why ``out`` cannot be written as a new file (None when it can), before any work, so
+    that an output problem is never reported as a problem of the source."""
+    parent = out.parent if str(out.parent) else Path(".")
+    if out.is_dir():
+        return None  # import writes into a folder
+    if not parent.exists():
+        return f"cannot write {out}: the folder {parent} does not exist"
+    if not parent.is_dir():
+        return f"cannot write {out}: {parent} is a file, not a folder"
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"cannot write {out}: the folder {parent} is not writable"
+    return None
+
+
+@contextlib.contextmanager
+def _no_partial_output(out: Path) -> Iterator[None]:
+    """Remove ``out`` when the command fails after creating it (no 0-byte or unfinalized
+    file is left behind; an existing file is never touched)."""
+    existed = out.exists()
+    ok = False
+    try:
+        yield
+        ok = True
+    finally:
+        if not ok and not existed and out.is_file():
+            with contextlib.suppress(OSError):
+                out.unlink()
 
 
 # -- devices --------------------------------------------------------------------------------
@@ -284,10 +344,20 @@ def cmd_recover(args: argparse.Namespace) -> int:
         _err(f"{src}: no such file")
         return 2
     dst = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
+    if dst.exists():
+        _err(f"{dst} exists; give another --out (nothing is overwritten)")
+        return 2
+    if (problem := _output_problem(dst)) is not None:
+        _err(problem)
+        return 2
     try:
-        rep = recover(src, dst)
+        with _no_partial_output(dst):
+            rep = recover(src, dst)
     except FileExistsError:
         _err(f"{dst} exists; give another --out (nothing is overwritten)")
+        return 2
+    except OSError as err:
+        _err(f"cannot write {dst}: {err.strerror or err}")
         return 2
     except Exception as err:
         _err(f"{src} could not be read as MCAP: {err}")
@@ -307,17 +377,58 @@ def cmd_import(args: argparse.Namespace) -> int:
     from acquire.store import StoreError
     from devices.kinect.mkv import KinectRecordingError
 
+    out = Path(args.out)
+    if (problem := _output_problem(out)) is not None:
+        _err(f"import: {problem}")
+        return 2
     try:
-        r = import_recording(args.recording, args.out, keep_damaged=args.keep_damaged)
+        with _no_partial_output(out):
+            r = import_recording(args.recording, args.out, keep_damaged=args.keep_damaged)
     except (KinectRecordingError, FileExistsError, FileNotFoundError) as err:
         _err(f"import: {err}")
         return 2
     except StoreError as err:
         _err(f"import: {err}")
         return 3
+    except OSError as err:
+        _err(f"import: cannot write {out}: {err.strerror or err}")
+        return 2
     print(r.summary(), file=sys.stderr)
     print(r.path)
     return 0 if r.complete else 1
+
+
+def _layout(items: list[str]) -> dict[str, Any]:
+    """``--layout KEY=VALUE`` items, checked against :class:`CsvLayout`.
+
+    Raises
+    ------
+    ValueError
+        Naming the item, the field and what it accepts.
+    """
+    from pydantic import ValidationError
+
+    from devices.tactarray.protocol import CsvLayout
+
+    layout: dict[str, Any] = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise ValueError(f"--layout {item!r}: give KEY=VALUE (e.g. header_rows=1)")
+        try:
+            layout[key] = json.loads(value)
+        except json.JSONDecodeError:
+            layout[key] = value  # a word: a string field (delimiter, time_units...)
+    try:
+        CsvLayout.model_validate(layout)
+    except ValidationError as err:
+        e = err.errors()[0]
+        key = ".".join(str(p) for p in e["loc"])
+        fields = ", ".join(CsvLayout.model_fields)
+        msg = "unknown field" if e["type"] == "extra_forbidden" else e["msg"]
+        raise ValueError(f"--layout {key}={e.get('input')!r}: {msg}; layout fields: "
+                         f"{fields}") from None
+    return layout
 
 
 def cmd_import_mat(args: argparse.Namespace) -> int:
@@ -325,19 +436,34 @@ def cmd_import_mat(args: argparse.Namespace) -> int:
     from devices.errors import TouchrigError
 
     align: float | str = "auto" if args.offset is None else float(args.offset)
-    layout: dict[str, Any] = {}
-    for item in args.layout or []:
-        key, _, value = item.partition("=")
-        layout[key] = json.loads(value) if value[:1] in "[{0123456789-tf" else value
+    out = Path(args.out)
     try:
-        rep = import_csv(args.export, args.session, args.out, layout or None,
-                         align=align,  # type: ignore[arg-type]
-                         device=args.device, reference=args.reference,
-                         quantity=args.quantity)
+        layout = _layout(args.layout or [])
+    except ValueError as err:
+        _err(f"import-mat: {err}")
+        return 2
+    if out.exists():
+        _err(f"import-mat: {args.out} exists; give another --out (nothing is overwritten)")
+        return 2
+    if (problem := _output_problem(out)) is not None:
+        _err(f"import-mat: {problem}")
+        return 2
+    try:
+        with _no_partial_output(out):
+            rep = import_csv(args.export, args.session, args.out, layout or None,
+                             align=align,  # type: ignore[arg-type]
+                             device=args.device, reference=args.reference,
+                             quantity=args.quantity)
     except FileExistsError:
         _err(f"import-mat: {args.out} exists; give another --out (nothing is overwritten)")
         return 2
     except (TouchrigError, FileNotFoundError) as err:
+        _err(f"import-mat: {err}")
+        return 2
+    except OSError as err:
+        _err(f"import-mat: cannot write {out}: {err.strerror or err}")
+        return 2
+    except ValueError as err:  # the session is not an MCAP file, and the like
         _err(f"import-mat: {err}")
         return 2
     print(json.dumps(rep.as_dict(), indent=2, default=str), file=sys.stderr)
@@ -393,7 +519,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("record", help="record a session of a rig")
     p.add_argument("rig", help="rig YAML file")
     p.add_argument("--out", help="output folder (overrides session.output)")
-    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--duration", type=_positive_seconds, help="stop after this many seconds")
     p.add_argument("--auto", action="store_true",
                    help="run trials timed and unattended (simulated rigs, tests)")
     p.set_defaults(func=cmd_record)
@@ -421,7 +547,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("export", help="the CSV export")
     p.add_argument("--session", required=True, help="the session it belongs to (only read)")
     p.add_argument("--out", required=True, help="the new session file")
-    p.add_argument("--offset", type=float,
+    p.add_argument("--offset", type=_offset_seconds,
                    help="session time = export time + OFFSET s (default: find it by "
                    "cross-correlation)")
     p.add_argument("--reference", help="TOPIC:FIELD to align with (default: chosen)")
@@ -433,7 +559,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="record a short simulated session and describe it")
     p.add_argument("--out", default="sessions", help="output folder (default: sessions)")
-    p.add_argument("--duration", type=float, default=None,
+    p.add_argument("--duration", type=_positive_seconds, default=None,
                    help="stop after this many seconds (default: the whole demo, about 25 s)")
     p.set_defaults(func=cmd_demo)
     return ap
