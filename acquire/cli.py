@@ -224,8 +224,9 @@ class TerminalOperator:
         if self.display is not None:
             self.display.pause()
         print(text, file=sys.stderr, flush=True, end=" " if text.endswith(":") else "\n> ")
-        line = sys.stdin.readline()
-        return None if line == "" else line.rstrip("\n")
+        from acquire.live import read_operator_line
+
+        return read_operator_line()
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:

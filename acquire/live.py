@@ -16,7 +16,28 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["StatusDisplay", "status_lines"]
+__all__ = ["StatusDisplay", "clean_text", "read_operator_line", "status_lines"]
+
+
+def clean_text(text: str) -> str:
+    """``text`` as valid Unicode: bytes that were not UTF-8 (kept by Python as lone
+    surrogates, ``surrogateescape``) become U+FFFD, so a note can always be written
+    (issue 13: a Latin-1 byte in an operator note ended the recording)."""
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+
+
+def read_operator_line(stream: IO[str] | None = None) -> str | None:
+    """One line the operator typed, decoded as UTF-8 with undecodable bytes replaced by
+    U+FFFD (never an exception); None at the end of input."""
+    stream = stream or sys.stdin
+    raw = getattr(stream, "buffer", None)
+    if raw is not None:
+        data = raw.readline()
+        if not data:
+            return None
+        return data.decode("utf-8", "replace").rstrip("\r\n")
+    line = stream.readline()
+    return None if line == "" else clean_text(line.rstrip("\r\n"))
 
 
 def _rate(r: float, nominal: float | None) -> str:

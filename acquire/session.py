@@ -39,6 +39,7 @@ from typing import Any, Protocol
 from acquire import __version__
 from acquire.clock import ClockModel, SessionClock
 from acquire.config import LoadedRig
+from acquire.live import clean_text
 from acquire.protocol import Trial, cue_text, plan_trials
 from acquire.store import SessionWriter, StoreError
 from devices.base import Calibrated, Device, HasEvents, Sample, StreamSpec
@@ -285,8 +286,9 @@ class Session:
               **metadata: Any) -> None:
         """Queue an event for ``/session/events`` (thread-safe)."""
         now = self.clock.now()
+        # clean_text: no value (an operator's note, a device's message) can stop the writer
         self._events.append({"start_ns": start_ns or now, "end_ns": end_ns or now,
-                             "metadata": {"kind": kind, **{k: str(v) for k, v in
+                             "metadata": {"kind": kind, **{k: clean_text(str(v)) for k, v in
                                                            metadata.items()}}})
         self._wake.set()
 
