@@ -14,7 +14,6 @@ import json
 import logging
 import math
 import os
-import signal
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -229,14 +228,11 @@ class TerminalOperator:
         return read_operator_line()
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
 def record(rig_path: str | Path, *, out: str | None, duration_s: float | None, auto: bool,
            status_stream: Any = None) -> tuple[int, Path | None]:
     """Record a rig; returns (exit code, session path)."""
     from acquire.config import RigError, load_rig
+    from acquire.faults import StopSignals
     from acquire.live import StatusDisplay
     from acquire.session import Session, SessionError
 
@@ -249,22 +245,30 @@ def record(rig_path: str | Path, *, out: str | None, duration_s: float | None, a
         return 2, None
     display = StatusDisplay(status_stream, interval_s=rig.config.session.status_interval_s)
     operator = TerminalOperator(display)
-    old = signal.signal(signal.SIGTERM, _raise_interrupt)
-    try:
-        session = Session(rig, out_dir=out, duration_s=duration_s, auto=auto,
-                          operator=operator)
-        print(f"recording {rig.config.name} to {session.path}", file=sys.stderr, flush=True)
-        result = session.run(on_tick=display.tick)
-    except SessionError as err:
+    current: list[Session] = []
+    # SIGINT, SIGTERM, SIGHUP: the first stops the session; later ones (a second Ctrl-C)
+    # cannot interrupt the finalizing of the file (issue 13 defect 2)
+    with StopSignals(lambda: bool(current) and current[0].stopping):
+        try:
+            session = Session(rig, out_dir=out, duration_s=duration_s, auto=auto,
+                              operator=operator)
+            current.append(session)
+            print(f"recording {rig.config.name} to {session.path}", file=sys.stderr,
+                  flush=True)
+            result = session.run(on_tick=display.tick)
+        except SessionError as err:
+            display.close()
+            _err(str(err))
+            if err.path is not None and err.path.exists():
+                _err(f"what was recorded is in {err.path}")
+                print(err.path)
+            return err.exit_code, err.path
         display.close()
-        _err(str(err))
-        if err.path is not None and err.path.exists():
-            _err(f"what was recorded is in {err.path}")
-            print(err.path)
-        return err.exit_code, err.path
-    finally:
-        signal.signal(signal.SIGTERM, old)
-    display.close()
+        return _report(session, result)
+
+
+def _report(session: Any, result: Any) -> tuple[int, Path | None]:
+    """Print a finished session's summary and path; its exit code."""
     from acquire.live import status_lines
 
     for line in status_lines(session.elapsed_s(), result.statuses):
@@ -275,7 +279,7 @@ def record(rig_path: str | Path, *, out: str | None, duration_s: float | None, a
     print(result.path, flush=True)
     if result.stopped_by.startswith("interrupted"):
         return 130, result.path
-    return result.exit_code, result.path
+    return int(result.exit_code), result.path
 
 
 def cmd_record(args: argparse.Namespace) -> int:

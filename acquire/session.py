@@ -39,6 +39,7 @@ from typing import Any, Protocol
 from acquire import __version__
 from acquire.clock import ClockModel, SessionClock
 from acquire.config import LoadedRig
+from acquire.faults import FileGuard
 from acquire.live import clean_text
 from acquire.protocol import Trial, cue_text, plan_trials
 from acquire.store import SessionWriter, StoreError
@@ -262,6 +263,8 @@ class Session:
         self._writer_may_end = threading.Event()
         self._store_error: BaseException | None = None
         self._failures: list[str] = []
+        self._guard: FileGuard | None = None
+        self._file_lost = ""
         self.stopped_by = ""
         self.started_ns = 0
         #: wall seconds per scene second (a scene running faster than real time)
@@ -292,6 +295,11 @@ class Session:
                                                            metadata.items()}}})
         self._wake.set()
 
+    @property
+    def stopping(self) -> bool:
+        """Whether the session was asked to stop (it is finalizing or will)."""
+        return self._stop.is_set()
+
     def request_stop(self, reason: str) -> None:
         """Ask the session to stop (thread-safe)."""
         if not self.stopped_by:
@@ -315,6 +323,7 @@ class Session:
             Never: Ctrl-C stops the session cleanly and is reported in ``stopped_by``.
         """
         self._open_file()
+        self._guard = FileGuard(self.path)
         try:
             self._start_devices()
         except BaseException:
@@ -331,10 +340,14 @@ class Session:
             r.thread.start()
         try:
             self._run_protocol(on_tick)
-        except KeyboardInterrupt:
-            self.request_stop("interrupted (Ctrl-C)")
+        except KeyboardInterrupt as exc:  # acquire.faults.StopSignals names the signal
+            name = str(exc.args[0]) if exc.args else "SIGINT"
+            self.request_stop(f"interrupted ({'Ctrl-C' if name == 'SIGINT' else name})")
         finally:
             self._shutdown()
+        if self._file_lost:  # issue 13 defect 5: never print a path that does not exist
+            raise SessionError(f"{self._file_lost}: what was recorded is lost. Keep the "
+                               "session folder until touchrig has exited", exit_code=3)
         if self._store_error is not None:
             raise SessionError(
                 f"recording stopped: {self._store_error}. What was written up to the last "
@@ -542,6 +555,13 @@ class Session:
                        gap_s=f"{(self.clock.now() - gap_start) / 1e9:.3f}")
             log.info("%s: reconnected", dev.name)
             return True
+        # issue 13 defect 3: still gone when the session ended: a failure, exit 1
+        r.status.state = "lost"
+        lost_s = (self.clock.now() - gap_start) / 1e9
+        self._failures.append(f"{dev.name}: lost {lost_s:.1f} s before the end and never "
+                              f"came back ({r.status.last_error})")
+        self.event("device_lost", start_ns=gap_start, device=dev.name,
+                   gap_s=f"{lost_s:.3f}", error=r.status.last_error)
         return False
 
     def _writer_loop(self) -> None:
@@ -553,6 +573,7 @@ class Session:
                 wrote = self._drain(4096)
                 if time.monotonic() >= next_clock:
                     self._write_clocks()
+                    self._check_file()
                     next_clock = time.monotonic() + 1.0
                 if not wrote:
                     if self._stop.is_set() and all(r.done.is_set() for r in self.readers) \
@@ -604,6 +625,15 @@ class Session:
                 st.status.note(s.seq, s.host_time_ns)
                 n += 1
         return n
+
+    def _check_file(self) -> None:
+        """Issue 13 defect 5: the file (or its folder) deleted or replaced while recording."""
+        problem = self._guard.problem() if self._guard is not None else None
+        if problem and not self._file_lost:
+            self._file_lost = problem
+            self._failures.append(f"session: {problem}")
+            log.error("%s; stopping", problem)
+            self.request_stop(problem)
 
     def _write_clocks(self) -> None:
         w = self.writer
@@ -713,11 +743,16 @@ class Session:
         meta = trial.as_metadata()
         self.event("trial_start", start_ns=start, end_ns=start, **meta)
         completed = True
-        if duration is not None:
-            completed = self._wait(duration * self._time_scale, on_tick)
-        else:
-            line = self._ask(f"{trial.label}: recording — Enter to stop")
-            completed = line is not None
+        try:
+            if duration is not None:
+                completed = self._wait(duration * self._time_scale, on_tick)
+            else:
+                line = self._ask(f"{trial.label}: recording — Enter to stop")
+                completed = line is not None
+        except KeyboardInterrupt:  # issue 13: an interrupted trial still gets its trial_stop
+            self.event("trial_stop", start_ns=start, end_ns=self.clock.now(),
+                       completed="no", interrupted="yes", **meta)
+            raise
         if hasattr(self.sim, "end_trial"):
             self.sim.end_trial()
         stop = self.clock.now()

@@ -316,3 +316,24 @@ devices:
     assert laser.count > 1500 * 2 and laser.segments == 2, "the laser resumed after the gap"
     status = {d.name: d for d in res.statuses}
     assert status["laser"].reconnects == 1 and res.ok
+
+
+def test_a_device_lost_for_good_is_a_failure(tmp_path: Path) -> None:
+    """Issue 13 defect 3: unplugged and never back still exited 0 with failures: []."""
+    import threading
+    import time
+
+    r = parse_rig(RIG.format(extra="").replace("drop_prob=0.01", "link=pty"))
+    s = Session(r, out_dir=tmp_path, auto=True, duration_s=3.0)
+
+    def pull_cable() -> None:
+        time.sleep(1.0)
+        s.readers[0].device.transport.emulator.unplug()
+
+    threading.Thread(target=pull_cable, daemon=True).start()
+    res = s.run()
+    assert not res.ok and res.exit_code == 1
+    assert len(res.failures) == 1 and res.failures[0].startswith("a: lost")
+    summary = scan(res.path)
+    assert json.loads(summary.metadata["session_summary"]["failures"]) == res.failures
+    assert "device_lost" in [e["kind"] for e in summary.events]
