@@ -32,7 +32,7 @@ def read_operator_line(stream: IO[str] | None = None) -> str | None:
     stream = stream or sys.stdin
     raw = getattr(stream, "buffer", None)
     if raw is not None:
-        data = raw.readline()
+        data: bytes = raw.readline()
         if not data:
             return None
         return data.decode("utf-8", "replace").rstrip("\r\n")

@@ -826,8 +826,8 @@ def _hand_over_held(r: _Reader) -> None:
     (:mod:`devices.derived_time`) hold the last ~1.5 s and hand it over when stopped."""
     try:
         r.device.stop()
-    except Exception as err:
-        log.warning("%s: stop failed: %s", r.device.name, err)
+    except Exception as err:  # a lost device: close() says what matters
+        log.debug("%s: stop failed: %s", r.device.name, err)
         return
     for _ in range(1_000_000):
         try:
