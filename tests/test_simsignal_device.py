@@ -110,3 +110,34 @@ def test_unplug_and_replug_on_the_same_path() -> None:
         dev.reconnect()
         got = [dev.read(0.5) for _ in range(5)]
         assert any(g is not None for g in got)
+
+
+def test_a_large_fast_frame_source_keeps_its_catch_up_bounded() -> None:
+    """Issue 13 defect 14: a 2048 x 2048 source at 120 Hz (1 GB/s, far more than a link
+    carries) grew to 3.3 GB in 9 s in the emulator's catch-up buffer. Frames the link cannot
+    take are skipped at the source (their sequence numbers show the gap), never queued."""
+    import resource
+    import socket
+    import time
+
+    from devices.simsignal import protocol as sp
+    from devices.simsignal.emulator import MAX_BURST_BYTES, SimSignalEmulator
+
+    em = SimSignalEmulator({"seed": 1, "link": "tcp", "drop_prob": 0.0})
+    url = em.start()
+    host, port = url.removeprefix("tcp://").split(":")
+    rss0_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with socket.create_connection((host, int(port)), timeout=5) as sock:
+        for cmd in (b"CONFIGURE rate_hz=1000 frame_rate_hz=120 frame_width=2048 "
+                    b"frame_height=2048", b"START"):
+            sock.sendall(sp.encode(sp.Kind.COMMAND, cmd))
+        t_end = time.monotonic() + 4.0
+        while time.monotonic() < t_end:  # a slow reader: 256 KiB every 50 ms
+            sock.recv(256 * 1024)
+            time.sleep(0.05)
+        rss1_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    em.stop()
+    frame_bytes = 2048 * 2048 * 2
+    assert em.peak_burst_bytes <= MAX_BURST_BYTES + frame_bytes + 64 * 1024
+    assert em.skipped[1] > 120 * 2, "most frames could not be carried and were skipped"
+    assert (rss1_kb - rss0_kb) * 1024 < 4 * MAX_BURST_BYTES + 200 * 2**20

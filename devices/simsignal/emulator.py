@@ -26,6 +26,10 @@ log = logging.getLogger(__name__)
 __all__ = ["SimSignalEmulator", "SimSignalOptions"]
 
 IDENT = "SIMSIGNAL 1.0"
+#: Most bytes one catch-up burst may hold. What is due beyond it is skipped at the source
+#: (its sequence numbers show the gap), as a camera drops frames the host cannot take;
+#: issue 13: a 2048 x 2048 source at 120 Hz grew the burst to 3.3 GB in 9 s.
+MAX_BURST_BYTES = 32 * 2**20
 
 
 class SimSignalOptions(EmulatorOptions):
@@ -59,6 +63,10 @@ class SimSignalEmulator(Emulator):
         self.streaming = False
         self.sent = {0: 0, 1: 0}
         self.dropped = {0: 0, 1: 0}
+        #: Samples/frames skipped because the burst was full (the link could not keep up).
+        self.skipped = {0: 0, 1: 0}
+        #: Largest burst built, bytes.
+        self.peak_burst_bytes = 0
         #: True clock of the last session: (true start monotonic s, drift, offset s).
         self.true_clock: tuple[float, float, float] | None = None
 
@@ -123,6 +131,45 @@ class SimSignalEmulator(Emulator):
 
     # -- streaming ------------------------------------------------------------------------
 
+    def _due_samples(self, out: bytearray, k: int, now: float, t0: float, rate: float,
+                     drift: float, freqs: np.ndarray) -> int:
+        """Add every signal sample whose true acquisition time has passed; the next ``k``."""
+        o = self.options
+        while t0 + (k / rate) / (1 + drift) <= now:
+            t_true = (k / rate) / (1 + drift)
+            if len(out) >= MAX_BURST_BYTES:
+                self.skipped[0] += 1
+            elif self.rng.random() >= o.drop_prob:
+                values = np.sin(2 * math.pi * freqs * t_true).astype("<f4")
+                out += p.encode(p.Kind.DATA, values.tobytes(), stream=0, seq=k,
+                                device_time_us=round((o.offset_s + k / rate) * 1e6))
+                self.sent[0] += 1
+            else:
+                self.dropped[0] += 1
+            k += 1
+        return k
+
+    def _due_frames(self, out: bytearray, k: int, now: float, t0: float, frame_rate: float,
+                    drift: float, base_image: np.ndarray) -> int:
+        """Add every due frame that fits in the burst (``MAX_BURST_BYTES``; at least one);
+        the others are skipped. Returns the next ``k``."""
+        o = self.options
+        frames_in_burst = 0
+        while t0 + (k / frame_rate) / (1 + drift) <= now:
+            if frames_in_burst and len(out) + base_image.nbytes > MAX_BURST_BYTES:
+                self.skipped[1] += 1
+            elif self.rng.random() >= o.drop_prob:
+                img = base_image.copy()
+                img[0, :4] = np.frombuffer(np.uint64(k).tobytes(), "<u2")
+                out += p.encode(p.Kind.DATA, img.tobytes(), stream=1, seq=k,
+                                device_time_us=round((o.offset_s + k / frame_rate) * 1e6))
+                self.sent[1] += 1
+                frames_in_burst += 1
+            else:
+                self.dropped[1] += 1
+            k += 1
+        return k
+
     def _stream(self, parser: p.FrameParser) -> None:
         o = self.options
         link = self.link
@@ -158,30 +205,14 @@ class SimSignalEmulator(Emulator):
                             self._reply(p.Kind.ERR, "FAULT sensor overheated")
                 return
             out = bytearray()
-            # every sample whose true acquisition time has passed
-            while t0 + (k_sig / rate) / (1 + drift) <= now:
-                t_true = (k_sig / rate) / (1 + drift)
-                if self.rng.random() >= o.drop_prob:
-                    values = np.sin(2 * math.pi * freqs * t_true).astype("<f4")
-                    out += p.encode(p.Kind.DATA, values.tobytes(), stream=0, seq=k_sig,
-                                    device_time_us=round((o.offset_s + k_sig / rate) * 1e6))
-                    self.sent[0] += 1
-                else:
-                    self.dropped[0] += 1
-                k_sig += 1
-            while frame_rate > 0 and t0 + (k_frame / frame_rate) / (1 + drift) <= now:
-                if self.rng.random() >= o.drop_prob:
-                    img = base_image.copy()
-                    img[0, :4] = np.frombuffer(np.uint64(k_frame).tobytes(), "<u2")
-                    out += p.encode(p.Kind.DATA, img.tobytes(), stream=1, seq=k_frame,
-                                    device_time_us=round((o.offset_s + k_frame / frame_rate)
-                                                         * 1e6))
-                    self.sent[1] += 1
-                else:
-                    self.dropped[1] += 1
-                k_frame += 1
+            k_sig = self._due_samples(out, k_sig, now, t0, rate, drift, freqs)
+            if frame_rate > 0:
+                k_frame = self._due_frames(out, k_frame, now, t0, frame_rate, drift,
+                                           base_image)
+            self.peak_burst_bytes = max(self.peak_burst_bytes, len(out))
             if out:
                 link.write(bytes(out), timeout_s=0.2)
+                del out
             for frame in parser.feed(link.read(4096, 0.0)):
                 self._command(frame)
             next_sig = t0 + (k_sig / rate) / (1 + drift)
