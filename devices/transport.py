@@ -236,9 +236,24 @@ class SerialTransport(_FdTransport):
                 fix="Check the cable and power, then run `touchrig devices` to list attached "
                 "ports",
             )
+        # issue 13 defect 4: exclusive (flock) unless the URL says exclusive=0, so that two
+        # devices or two processes cannot share one port and corrupt both streams
+        settings = {"exclusive": True, **self.settings}
         try:
-            self._serial = serial.Serial(self.path, timeout=0, write_timeout=2, **self.settings)
+            self._serial = serial.Serial(self.path, timeout=0, write_timeout=2, **settings)
         except (serial.SerialException, ValueError) as err:
+            if not self.path.upper().startswith("COM") and not _is_tty(self.path):
+                raise DeviceInitError(
+                    self.device, f"{self.path} is not a serial port (not a terminal device)",
+                    setting="url", fix="Give the converter's port, e.g. /dev/ttyUSB0; "
+                    "`touchrig devices` lists the attached ones") from err
+            if "exclusively lock" in str(err):
+                holders = _port_holders(self.path)
+                raise DeviceInitError(
+                    self.device, f"serial port {self.path} is in use"
+                    + (f" by {holders}" if holders else " by another program"),
+                    setting="url", fix="Stop the other program (or the other device of the "
+                    "rig using this port), or give this device its own port") from err
             raise DeviceInitError(
                 self.device, f"cannot open serial port {self.path}: {err}", setting="url",
                 fix="Is another program using it? Is your user in the dialout group?",
@@ -287,6 +302,44 @@ class SerialTransport(_FdTransport):
     def reopen(self) -> None:
         self.close()
         self._open()
+
+
+def _is_tty(path: str) -> bool:
+    """Whether ``path`` is a terminal device (a serial port or pseudo-terminal)."""
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    except OSError:
+        return True  # let pyserial report why it cannot be opened
+    try:
+        return os.isatty(fd)
+    finally:
+        os.close(fd)
+
+
+def _port_holders(path: str) -> str:
+    """Processes holding ``path`` open, from /proc (``pid 123 (python -m ...)``); empty
+    where /proc cannot tell."""
+    target = os.path.realpath(path)
+    found: list[str] = []
+    try:
+        pids = [d for d in os.listdir("/proc") if d.isdigit()]
+    except OSError:
+        return ""
+    for pid in pids:
+        fd_dir = f"/proc/{pid}/fd"
+        try:
+            held = any(os.path.realpath(os.path.join(fd_dir, fd)) == target
+                       for fd in os.listdir(fd_dir))
+        except OSError:
+            continue
+        if held:
+            try:
+                with open(f"/proc/{pid}/cmdline", "rb") as fh:
+                    cmd = fh.read().replace(b"\0", b" ").decode("utf-8", "replace").strip()
+            except OSError:
+                cmd = "?"
+            found.append(f"pid {pid} ({cmd[:80]})")
+    return ", ".join(found[:3])
 
 
 class TcpTransport(_FdTransport):
