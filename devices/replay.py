@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -53,14 +54,26 @@ class ReplaySource:
             self.speed = float(parsed.one("speed", "1") or "1")
         except ValueError:
             raise TransportURLError(f"speed in {url!r} must be a number") from None
+        if not (math.isfinite(self.speed) and self.speed >= 0):  # issue 13 (rel helper)
+            raise TransportURLError(f"speed={self.speed:g} in {url!r}: give a speed >= 0 "
+                                    "(1: real time, 2: twice as fast, 0: as fast as possible)")
         self.loop = (parsed.one("loop", "0") or "0").lower() in {"1", "true", "yes"}
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
-        for r in _records(self.path):
-            if isinstance(r, Schema):
-                schemas.setdefault(r.id, r)
-            elif isinstance(r, Channel):
-                channels.setdefault(r.id, r)
+        try:
+            for r in _records(self.path):
+                if isinstance(r, Schema):
+                    schemas.setdefault(r.id, r)
+                elif isinstance(r, Channel):
+                    channels.setdefault(r.id, r)
+        except Exception as err:  # issue 13 (rel helper): say what the file is not
+            raise DeviceInitError(device, f"{self.path} is not a readable MCAP session file "
+                                  f"({type(err).__name__}: {err})", setting="url",
+                                  fix="Give a session .mcap written by touchrig") from err
+        if not channels:
+            raise DeviceInitError(device, f"{self.path} is not an MCAP session file (it holds "
+                                  "no channel)", setting="url",
+                                  fix="Give a session .mcap written by touchrig")
         wanted = parsed.options.get("topic") or [
             c.topic for c in channels.values() if c.topic.startswith(f"/{device}/")]
         by_topic = {c.topic: c for c in channels.values()}

@@ -300,14 +300,27 @@ class TactArray(Device):
         self._reset_sequence()
         garbage0 = self._parser.garbage_bytes
         deadline = time.monotonic() + self.settings.first_frame_timeout_s
+        heard = b""  # the first bytes that arrived, to say what spoke (issue 13)
+        n_heard = 0
         while time.monotonic() < deadline:
-            frames = self._parser.feed(self.transport.read(1 << 20, 0.05))
+            data = self.transport.read(1 << 20, 0.05)
+            if data:
+                heard = heard or data[:24]
+                n_heard += len(data)
+            frames = self._parser.feed(data)
             if frames:
                 self._early, self._early_host_ns = frames, time.monotonic_ns()
                 # bytes skipped to find the first whole frame are a resynchronisation
                 self._stats["resync_bytes"] += self._parser.garbage_bytes - garbage0
                 self._parser.garbage_bytes = garbage0
                 return
+        if n_heard:
+            raise DeviceProtocolError(
+                self.name, f"{n_heard} bytes arrived from {self.url} within "
+                f"{self.settings.first_frame_timeout_s} s but none was a bridge frame (they "
+                f"begin {heard!r})", setting="url",
+                fix="Is this the bridge's port? Another service (a web server, for one) "
+                "answers there")
         raise DeviceTimeoutError(
             self.name, f"no bridge frame from {self.url} within "
             f"{self.settings.first_frame_timeout_s} s", setting="url",
