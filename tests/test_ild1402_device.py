@@ -27,7 +27,14 @@ from devices.ild1402.device import ILD1402
 from devices.ild1402.emulator import ILD1402Emulator
 from devices.registry import get_plugin
 from devices.sim.scene import TrialSpec
-from tests.device_contract import DeviceContract, read_for
+from tests.device_contract import DeviceContract, read_and_stop
+from tests.device_contract import read_for as _read_started
+
+
+def read_for(dev: Device, seconds: float) -> list[Sample]:
+    """Every value sent within ``seconds``: the driver holds values ~1.5 s to number them
+    from their arrival times, and hands the rest over on ``stop``."""
+    return read_and_stop(dev, seconds)
 
 
 class TestILD1402Contract(DeviceContract):
@@ -35,6 +42,9 @@ class TestILD1402Contract(DeviceContract):
     URL = "sim://ild1402?seed=1"
     SETTINGS = {}
     RATE_TOLERANCE = 0.3  # the machine is shared: be generous
+
+    def read_for(self, dev: Device, seconds: float) -> list[Sample]:
+        return read_for(dev, seconds)
 
 
 def _make(url: str, name: str = "laser", **settings: Any) -> ILD1402:
@@ -77,7 +87,7 @@ def test_stream_is_laser_distance_at_the_measuring_rate_with_nulls_for_errors() 
     assert doc["properties"]["distance_mm"]["type"] == ["number", "null"]
     assert set(doc["properties"]["status"]["enum"]) == {
         "ok", "no_object", "too_close", "too_far", "not_evaluable", "moving_towards",
-        "moving_away"}
+        "moving_away", "unknown_code"}
     encoded = spec.schema.encode({"distance_mm": None, "status": "too_far", "raw": 16374}, 5)
     assert json.loads(encoded)["distance_mm"] is None
 
@@ -266,7 +276,7 @@ def test_unplug_and_replug_reconnects_and_samples_resume() -> None:
     with _make("sim://ild1402?seed=10&boot_ms=50", rate_hz=750) as dev:
         em = _emulator(dev)
         dev.start()
-        assert dev.read(1.0) is not None
+        assert dev.read(2.5) is not None  # values are held ~1.5 s to be numbered
         em.unplug()
         with pytest.raises(DeviceDisconnectedError):
             for _ in range(50):
@@ -285,12 +295,12 @@ def test_a_silent_sensor_counts_as_gone_and_is_configured_again() -> None:
     with _make("sim://ild1402?seed=11&boot_ms=0", data_timeout_s=0.5) as dev:
         em = _emulator(dev)
         dev.start()
-        assert read_for(dev, 0.2)
+        assert _read_started(dev, 2.0)  # values are held ~1.5 s to be numbered
         em.output_channel = p.OUTPUT_ANALOG  # someone switched the output back to analog
         em.run = None
         t0 = time.monotonic()
         with pytest.raises(DeviceDisconnectedError, match="data_timeout_s"):
-            for _ in range(40):
+            for _ in range(100_000):  # the values held before the silence come first
                 dev.read(0.1)
         assert time.monotonic() - t0 < 2
         dev.reconnect()
@@ -301,7 +311,7 @@ def test_dropped_bytes_cost_one_value_each_and_show_as_gaps() -> None:
     with _make("sim://ild1402?seed=12&boot_ms=0&drop_byte_prob=0.003") as dev:
         em = _emulator(dev)
         dev.start()
-        samples = read_for(dev, 1.5)
+        samples = _read_started(dev, 1.5)
         em.run = None  # the sensor stops; what is in flight is still read
         samples += read_for(dev, 0.3)
         sent, dropped = em.sent_values, em.dropped_bytes
@@ -311,7 +321,19 @@ def test_dropped_bytes_cost_one_value_each_and_show_as_gaps() -> None:
     assert dropped > 5
     assert dropped - 3 <= gaps <= dropped
     assert abs(len(samples) + gaps - sent) <= 3
-    assert all(p.is_valid_value(s.payload["raw"]) for s in samples)
+    assert all(0 <= s.payload["raw"] <= p.MAX_VALUE for s in samples)
+
+
+def test_a_sensor_stuck_on_an_undefined_code_stays_alive_and_says_so() -> None:
+    """Issue 13: 16378 (not in the ILD1402's table) was dropped as line loss, so a sensor
+    sending it continuously timed out. It is a status with its raw value."""
+    with _make("sim://ild1402?seed=5&boot_ms=0&fixed_value=16378", data_timeout_s=0.5) as dev:
+        dev.start()
+        samples = read_for(dev, 1.0)
+    assert len(samples) > 1500 * 0.3  # a shared machine: be generous
+    assert {s.payload["status"] for s in samples} == {"unknown_code"}
+    assert {s.payload["raw"] for s in samples} == {16378}
+    assert all(s.payload["distance_mm"] is None for s in samples)
 
 
 def test_corrupted_bytes_never_crash_the_driver() -> None:
@@ -322,7 +344,8 @@ def test_corrupted_bytes_never_crash_the_driver() -> None:
         stats = dev.parser_stats
     assert len(samples) > 1500 * 0.5
     assert stats["lost_values"] > 10 and stats["garbage_bytes"] > 10
-    assert all(p.is_valid_value(s.payload["raw"]) for s in samples)
+    assert all(0 <= s.payload["raw"] <= p.MAX_VALUE for s in samples)
+    assert all(p.status_of(s.payload["raw"]).value == s.payload["status"] for s in samples)
     assert all((s.payload["distance_mm"] is None) == (s.payload["status"] != "ok")
                for s in samples)
 
