@@ -277,8 +277,8 @@ def _hsv_mask(rgb: np.ndarray, hsv_range: tuple[tuple[int, int, int], tuple[int,
 
 def find_marker(rgb: np.ndarray, depth_mm: np.ndarray, calibration: KinectCalibration,
                 hsv_range: tuple[tuple[int, int, int], tuple[int, int, int]], *,
-                min_px: int = 12, search: tuple[int, int, int, int] | None = None
-                ) -> Marker | None:
+                min_px: int = 12, search: tuple[int, int, int, int] | None = None,
+                scale: int = 1) -> Marker | None:
     """The largest blob of a colour in the colour image, lifted to 3-D with the depth image.
 
     The depth pixels whose points project into the blob are found by projecting only the
@@ -293,7 +293,10 @@ def find_marker(rgb: np.ndarray, depth_mm: np.ndarray, calibration: KinectCalibr
     depth_mm
         The depth image of the same capture.
     search
-        Colour-image window ``(v0, v1, u0, u1)`` to search (None: all).
+        Window ``(v0, v1, u0, u1)`` of ``rgb`` to search (None: all).
+    scale
+        ``rgb`` is the colour image reduced this many times (``cv2.IMREAD_REDUCED_COLOR_2``:
+        2); positions are returned in full-resolution pixels.
 
     Returns
     -------
@@ -315,13 +318,16 @@ def find_marker(rgb: np.ndarray, depth_mm: np.ndarray, calibration: KinectCalibr
                                                  cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
     blob = np.zeros(rgb.shape[:2], dtype=bool)
     blob[v0 + y:v0 + y + h, u0 + x:u0 + x + w] = lab[y:y + h, x:x + w] == best
-    uv = (float(cent[best][0] + u0), float(cent[best][1] + v0))
-    pos, n_depth = _lift(blob, (v0 + y, v0 + y + h, u0 + x, u0 + x + w), depth_mm, calibration)
-    return Marker(uv, area, pos, n_depth)
+    k = scale
+    # pixel centres: reduced pixel i covers full pixels k*i .. k*i + k - 1
+    uv = (float(cent[best][0] + u0) * k + (k - 1) / 2, float(cent[best][1] + v0) * k + (k - 1) / 2)
+    pos, n_depth = _lift(blob, ((v0 + y) * k, (v0 + y + h) * k, (u0 + x) * k, (u0 + x + w) * k),
+                         depth_mm, calibration, scale=k)
+    return Marker(uv, area * k * k, pos, n_depth)
 
 
 def _lift(blob: np.ndarray, box: tuple[int, int, int, int], depth_mm: np.ndarray,
-          calibration: KinectCalibration) -> tuple[np.ndarray, int]:
+          calibration: KinectCalibration, scale: int = 1) -> tuple[np.ndarray, int]:
     cal = calibration
     bv0, bv1, bu0, bu1 = box
     corners = np.array([[bu0, bv0], [bu1, bv0], [bu0, bv1], [bu1, bv1]], dtype=np.float64)
@@ -349,8 +355,8 @@ def _lift(blob: np.ndarray, box: tuple[int, int, int, int], depth_mm: np.ndarray
     if len(pts) == 0:
         return np.full(3, np.nan), 0
     uv, okc = cal.point_to_pixel(pts, camera="color", source="depth")
-    ui = np.rint(uv[:, 0]).astype(np.int64)
-    vi = np.rint(uv[:, 1]).astype(np.int64)
+    ui = np.rint(uv[:, 0]).astype(np.int64) // scale
+    vi = np.rint(uv[:, 1]).astype(np.int64) // scale
     inside = okc & (ui >= 0) & (ui < blob.shape[1]) & (vi >= 0) & (vi < blob.shape[0])
     inside[inside] = blob[vi[inside], ui[inside]]
     hit = pts[inside]
@@ -361,10 +367,12 @@ def _lift(blob: np.ndarray, box: tuple[int, int, int, int], depth_mm: np.ndarray
 
 
 def _arm_clusters(pts: np.ndarray, labels: np.ndarray, plane: np.ndarray | None,
-                  tree: cKDTree, near_mm: np.ndarray | None, min_points: int) -> np.ndarray:
-    """Which points are the arm: the cluster under the arm marker, else the lowest large one
-    above the support (a hovering hand is higher), joined by the other clusters of the arm
-    that a hand's occlusion cut off (as low as it)."""
+                  tree: cKDTree, near_mm: np.ndarray | None, min_points: int,
+                  max_height_mm: float = 90.0) -> np.ndarray:
+    """Which points are the arm: the cluster under the arm marker, else the largest one whose
+    median height above the support is a forearm's (below ``max_height_mm``: a hovering hand
+    is higher), joined by the other clusters of the arm that a hand's occlusion cut off (no
+    higher than it)."""
     height = pts @ plane[:3] + plane[3] if plane is not None else -pts[:, 2]
     n_lab = int(labels.max()) + 1
     counts = np.bincount(labels, minlength=n_lab)
@@ -376,8 +384,9 @@ def _arm_clusters(pts: np.ndarray, labels: np.ndarray, plane: np.ndarray | None,
         dist, i = tree.query(np.asarray(near_mm, dtype=np.float64))
         if dist < 15.0:
             base = int(labels[int(i)])
-    if base < 0:
-        base = min(big, key=lambda k: float(np.median(height[labels == k])))
+    if base < 0:  # the largest cluster at a forearm's height (a hovering hand is higher)
+        low = [k for k in big if float(np.median(height[labels == k])) < max_height_mm]
+        base = max(low or big, key=lambda k: int(counts[k]))
     top = float(np.percentile(height[labels == base], 99))
     keep = labels == base
     for k in big:

@@ -50,6 +50,11 @@ def mean_spacing_mm(points_mm: np.ndarray, tree: cKDTree | None = None) -> float
     return float(np.mean(d[:, 1]))
 
 
+def _cell_key(cells: np.ndarray) -> np.ndarray:
+    c = cells + (1 << 20)
+    return np.asarray((c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2])
+
+
 @dataclass
 class ArmCloud:
     """An arm point cloud ready for per-frame queries: its KD-tree and spacing built once.
@@ -73,6 +78,22 @@ class ArmCloud:
     tree: cKDTree = field(repr=False)
     spacing_mm: float
     patch_area_mm2: np.ndarray | None = field(default=None, repr=False)
+    _cells: dict[float, np.ndarray] = field(default_factory=dict, repr=False)
+
+    def near_mask(self, points_mm: np.ndarray, reach_mm: float) -> np.ndarray:
+        """A cheap superset test: which points may lie within ``reach_mm`` of an arm point
+        (their ``reach_mm`` grid cell touches a cell holding arm points)."""
+        keys = self._cells.get(reach_mm)
+        if keys is None:
+            c = np.floor(self.points_mm / reach_mm).astype(np.int64)
+            off = np.stack(np.meshgrid(*([np.arange(-1, 2)] * 3), indexing="ij"), -1)
+            cells = (c[:, None, :] + off.reshape(1, 27, 3)).reshape(-1, 3)
+            keys = np.unique(_cell_key(cells))
+            self._cells[reach_mm] = keys
+        q = _cell_key(np.floor(np.asarray(points_mm) / reach_mm).astype(np.int64))
+        i = np.searchsorted(keys, q)
+        i[i >= len(keys)] = 0
+        return np.asarray(keys[i] == q) if len(keys) else np.zeros(len(q), dtype=bool)
 
     @classmethod
     def build(cls, points_mm: np.ndarray, normals: np.ndarray) -> ArmCloud:

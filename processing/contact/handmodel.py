@@ -170,6 +170,18 @@ class HandModel:
         out = m - k * np.log(np.sum(np.exp(-(d - m[:, None]) / k), axis=1))
         return np.asarray(out.reshape(shape))
 
+    def spheres(self, margin_mm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Spheres (centres, radii mm) that together cover the surface grown by
+        ``margin_mm``: one per bone, and a few over the palm."""
+        c = (self._a + self._b) / 2
+        r = np.linalg.norm(self._b - self._a, axis=1) / 2 + np.maximum(self._r1, self._r2)
+        poly = self._palm_poly
+        centre2 = poly.mean(axis=0)
+        pc = self._palm_origin + centre2 @ self._palm_basis[:2]
+        pr = float(np.linalg.norm(poly - centre2, axis=1).max()) + self._palm_r
+        return (np.concatenate([c, pc[None]]),
+                np.concatenate([r, [pr]]) + margin_mm + self.blend_mm)
+
     def bounds(self, margin_mm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned box containing the surface, grown by ``margin_mm``."""
         r = max(float(self._r1.max()), self._palm_r) + margin_mm
