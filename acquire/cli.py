@@ -463,6 +463,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run trials timed and unattended (simulated rigs, tests)")
     p.set_defaults(func=cmd_record)
 
+    p = sub.add_parser("contact", help="contact attributes of a session's depth camera "
+                       "(writes SESSION.contact.mcap)")
+    from processing.contact.cli import add_arguments, main_contact
+
+    add_arguments(p)
+    p.set_defaults(func=main_contact)
+
     p = sub.add_parser("info", help="summarise a session file")
     p.add_argument("session", help="session .mcap file")
     p.add_argument("--json", action="store_true", help="machine-readable output")

@@ -87,6 +87,7 @@ class FrameResult:
     hand_faces: np.ndarray | None = None
     contact_points_mm: np.ndarray | None = None
     arm_changed: bool = False
+    arm_points_mm: np.ndarray | None = None  # the new shape, when it changed
 
 
 class _MeshCache:
@@ -234,6 +235,8 @@ class ContactProcessor:
                 >= self.opt.clear_mm
             if clear:
                 res.arm_changed = self._update_shape(view.t_s, view.depth_mm, marker, hand)
+                if res.arm_changed and self.forearm is not None:
+                    res.arm_points_mm = self.forearm.points_mm
         t3 = time.perf_counter()
         self.timing["arm"] += t3 - t2
         res.arm_offset_mm = self.offset.copy()
