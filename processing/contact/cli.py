@@ -14,6 +14,7 @@ import logging
 import sys
 import time
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ import numpy as np
 from processing.contact.equations import arm_axes, paper_velocity, touches
 from processing.contact.hands import BackendError, FrameView, HandBackend, parse_backend
 from processing.contact.pipeline import STATUSES, ContactProcessor, FrameResult, Options
-from processing.contact.session import ContactSession, JointTrack, SessionError
+from processing.contact.session import CameraFrame, ContactSession, JointTrack, SessionError
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--viz-every", type=int, default=10,
                    help="write the hand mesh and contact region every N frames (0: never)")
     p.add_argument("--out", default=None, help="output file (default: SESSION.contact.mcap)")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="processes decoding colour and finding markers (marker backend; "
+                   "default 2)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
 
 
@@ -101,7 +105,7 @@ def _progress(total: int, enabled: bool) -> Any:
 def run_contact(session_path: str | Path, *, method: str = "paper", hand: str = "marker",
                 joint_noise_mm: float = 0.0, template_topic: str | None = None, seed: int = 0,
                 out: str | Path | None = None, viz_every: int = 10, progress: bool = False,
-                options: Options | None = None) -> dict[str, Any]:
+                options: Options | None = None, jobs: int = 1) -> dict[str, Any]:
     """Process a session; returns the summary (see ``--json``).
 
     Raises
@@ -116,7 +120,7 @@ def run_contact(session_path: str | Path, *, method: str = "paper", hand: str = 
     sess = ContactSession(src)
     try:
         return _run(sess, dst, method, hand, joint_noise_mm, template_topic, seed, viz_every,
-                    progress, options)
+                    progress, options, jobs)
     finally:
         sess.close()
 
@@ -130,9 +134,58 @@ def _joint_track(sess: ContactSession, backend: HandBackend) -> JointTrack | Non
     return None
 
 
+def _detect_part(job: tuple[str, int, int, int]) -> dict[int, dict[str, Any]]:
+    """Worker: the hand and arm markers of the frames in one time window."""
+    from processing.contact import cloud
+    from processing.contact.hands import MarkerDetector
+
+    path, a, b, reduce = job
+    sess = ContactSession(path)
+    try:
+        hand = MarkerDetector(sess.calibration, cloud.HAND_MARKER_HSV)
+        arm = MarkerDetector(sess.calibration, cloud.ARM_MARKER_HSV, window_px=60, every=15)
+        out = {}
+        for fr in sess.frames(reduce, a, b):
+            if fr.depth_mm is None:
+                continue
+            rgb = fr.rgb()
+            out[fr.time_ns] = {"hand": hand.detect(rgb, fr.depth_mm, reduce),
+                               "arm": arm.detect(rgb, fr.depth_mm, reduce)}
+        return out
+    finally:
+        sess.close()
+
+
+def _views(sess: ContactSession, backend: HandBackend, track: JointTrack | None, reduce: int,
+           jobs: int) -> Iterator[tuple[CameraFrame, FrameView]]:
+    """Frames with what the backends look at; with ``jobs`` > 1 and a colour backend the
+    colour images are decoded and the markers found by ``jobs`` worker processes, a time
+    window each in turn, while this process runs the rest on the windows already done."""
+    def view(fr: CameraFrame, markers: dict[str, Any] | None) -> FrameView:
+        depth = fr.depth_mm if fr.depth_mm is not None else np.zeros(0)
+        return FrameView(fr.t_s, depth, fr.rgb, track.at(fr.t_s) if track is not None
+                         else None, reduce, markers)
+
+    if jobs <= 1 or backend.name != "marker":
+        for fr in sess.frames(reduce=reduce):
+            yield fr, view(fr, None)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    t0, t1 = sess.time_range_ns()
+    n = 4 * jobs
+    edges = [t0 + (t1 + 1 - t0) * k // n for k in range(n + 1)]
+    parts = [(str(sess.path), edges[k], edges[k + 1], reduce) for k in range(n)]
+    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as ex:
+        for (_, a, b, _), found in zip(parts, ex.map(_detect_part, parts), strict=True):
+            for fr in sess.frames(reduce, a, b):
+                yield fr, view(fr, found.get(fr.time_ns))
+
+
 def _run(sess: ContactSession, dst: Path, method: str, hand: str, noise: float,
          template_topic: str | None, seed: int, viz_every: int, progress: bool,
-         options: Options | None) -> dict[str, Any]:
+         options: Options | None, jobs: int = 1) -> dict[str, Any]:
     from processing.contact.writer import ContactWriter
 
     if template_topic is None and sess.topic_exists("/truth/hand"):
@@ -144,19 +197,17 @@ def _run(sess: ContactSession, dst: Path, method: str, hand: str, noise: float,
     opt.method = method
     opt.track_arm_marker = backend.needs_rgb
     proc = ContactProcessor(sess.calibration, backend, opt)
-    reduce = 2 if backend.name == "marker" else 1
+    reduce = 2 if backend.needs_rgb else 1
     t0 = time.perf_counter()
     results: list[FrameResult] = []
     bar = _progress(sess.n_frames, progress and sess.n_frames > 150)
     try:
-        for fr in sess.frames(reduce=reduce):
-            view = FrameView(fr.t_s, fr.depth_mm if fr.depth_mm is not None else np.zeros(0),
-                             fr.rgb, track.at(fr.t_s) if track is not None else None, reduce)
-            viz = viz_every > 0 and fr.index % viz_every == 0
+        for i, (fr, view) in enumerate(_views(sess, backend, track, reduce, jobs)):
+            viz = viz_every > 0 and i % viz_every == 0
             if fr.depth_mm is None:
-                results.append(FrameResult(fr.index, fr.t_s, fr.time_ns, "no_depth"))
+                results.append(FrameResult(i, fr.t_s, fr.time_ns, "no_depth"))
             else:
-                results.append(proc.process(view, fr.index, fr.time_ns, viz=viz))
+                results.append(proc.process(view, i, fr.time_ns, viz=viz))
             if bar is not None:
                 bar[0].advance(bar[1])
     finally:
@@ -215,7 +266,7 @@ def main_contact(args: argparse.Namespace) -> int:
         summary = run_contact(args.session, method=args.method, hand=args.hand,
                               joint_noise_mm=args.joint_noise_mm,
                               template_topic=args.template_topic, seed=args.seed,
-                              out=args.out, viz_every=args.viz_every,
+                              out=args.out, viz_every=args.viz_every, jobs=args.jobs,
                               progress=not args.json and sys.stderr.isatty())
     except (SessionError, BackendError) as err:
         print(f"touchrig contact: {err}", file=sys.stderr)

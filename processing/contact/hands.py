@@ -82,6 +82,46 @@ class FrameView:
     rgb: Callable[[], np.ndarray | None]
     joints_mm: np.ndarray | None  # the joints stream at this frame (camera frame), if any
     rgb_scale: int = 1            # the colour image is reduced this many times
+    #: markers found beforehand (by :class:`MarkerDetector` in worker processes): name ->
+    #: Marker or None; a name that is absent is searched here
+    markers: dict[str, cloud.Marker | None] | None = None
+
+
+class MarkerDetector:
+    """Finds one colour marker frame after frame: near where it was, else the whole image
+    (every ``every``-th frame only while it is lost, for a marker often hidden)."""
+
+    def __init__(self, calibration: KinectCalibration,
+                 hsv: tuple[tuple[int, int, int], tuple[int, int, int]], *,
+                 window_px: int = 80, every: int = 1) -> None:
+        self.calibration, self.hsv = calibration, hsv
+        self.window_px, self.every = window_px, every
+        self._search: tuple[int, int, int, int] | None = None
+        self._lost = 0
+
+    def detect(self, rgb: np.ndarray | None, depth_mm: np.ndarray, k: int = 1
+               ) -> cloud.Marker | None:
+        """The marker in this frame (``rgb`` reduced ``k`` times), or None."""
+        if rgb is None:
+            return None
+        self._lost += 1
+        if self._search is None and (self._lost - 1) % self.every != 0:
+            return None
+        m = cloud.find_marker(rgb, depth_mm, self.calibration, self.hsv, search=self._search,
+                              scale=k)
+        if m is None and self._search is not None:
+            self._search = None
+            if self.every == 1:
+                m = cloud.find_marker(rgb, depth_mm, self.calibration, self.hsv, scale=k)
+        if m is None:
+            return None
+        self._lost = 0
+        u, v = m.uv_px[0] / k, m.uv_px[1] / k
+        h, w = rgb.shape[:2]
+        r = self.window_px // k
+        self._search = (max(0, int(v) - r), min(h, int(v) + r), max(0, int(u) - r),
+                        min(w, int(u) + r))
+        return m
 
 
 def hand_axes(joints_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -171,7 +211,7 @@ class MarkerBackend(HandBackend):
         self.template_marker: np.ndarray | None = None
         self.default_axes: tuple[np.ndarray, np.ndarray] | None = None
         self.hold = False                            # True during a touch
-        self._search: tuple[int, int, int, int] | None = None
+        self.detector = MarkerDetector(calibration, hsv)
 
     def set_template(self, joints_mm: np.ndarray) -> None:
         """Take a new template posture (joints, camera frame)."""
@@ -194,22 +234,12 @@ class MarkerBackend(HandBackend):
         self.set_template(joints_mm)
 
     def estimate(self, view: FrameView) -> HandEstimate:
-        rgb = view.rgb()
-        if rgb is None:
-            return HandEstimate(None, "no_hand")
-        k = view.rgb_scale
-        m = cloud.find_marker(rgb, view.depth_mm, self.calibration, self.hsv,
-                              search=self._search, scale=k)
-        if m is None and self._search is not None:
-            m = cloud.find_marker(rgb, view.depth_mm, self.calibration, self.hsv, scale=k)
+        if view.markers is not None and "hand" in view.markers:
+            m = view.markers["hand"]
+        else:
+            m = self.detector.detect(view.rgb(), view.depth_mm, view.rgb_scale)
         if m is None:
-            self._search = None
             return HandEstimate(None, "no_hand")
-        u, v = m.uv_px[0] / k, m.uv_px[1] / k
-        h, w = rgb.shape[:2]
-        r = 80 // k
-        self._search = (max(0, int(v) - r), min(h, int(v) + r), max(0, int(u) - r),
-                        min(w, int(u) + r))
         if not m.has_depth:
             return HandEstimate(None, "depth_hole")
         if view.joints_mm is not None and not self.hold:

@@ -37,7 +37,7 @@ from processing.contact import cloud
 from processing.contact.attributes import FrameContact, paper_frame, sdf_frame
 from processing.contact.equations import ArmCloud, arm_axes
 from processing.contact.handmodel import MIDDLE_MCP, HandMesh, HandModel, rigid_fit
-from processing.contact.hands import FrameView, HandBackend, MarkerBackend
+from processing.contact.hands import FrameView, HandBackend, MarkerBackend, MarkerDetector
 
 if TYPE_CHECKING:
     from devices.kinect.calibration import KinectCalibration
@@ -138,34 +138,21 @@ class ContactProcessor:
         self.last_shape_t = -np.inf
         self.shapes = 0
         self._meshes = _MeshCache(self.opt.mesh_step_mm, self.opt.rigid_tolerance_mm)
-        self._arm_search: tuple[int, int, int, int] | None = None
-        self._arm_lost = 0
+        self._arm_detector = MarkerDetector(calibration, cloud.ARM_MARKER_HSV, window_px=60,
+                                            every=15)
         self.timing: dict[str, float] = {"arm": 0.0, "hand": 0.0, "mesh": 0.0,
                                          "attributes": 0.0, "colour": 0.0}
 
     # -- arm ---------------------------------------------------------------------------------
 
-    def _arm_marker(self, rgb: np.ndarray | None, depth: np.ndarray, k: int
-                    ) -> np.ndarray | None:
-        """The arm marker (searched near where it was; the whole image every 15th frame
-        while it is lost, e.g. under the hand)."""
-        if rgb is None:
-            return None
-        self._arm_lost += 1
-        if self._arm_search is None and self._arm_lost % 15 != 1:
-            return None
-        m = cloud.find_marker(rgb, depth, self.cal, cloud.ARM_MARKER_HSV,
-                              search=self._arm_search, scale=k)
-        if m is None or not m.has_depth:
-            self._arm_search = None
-            return None
-        self._arm_lost = 0
-        u, v = m.uv_px[0] / k, m.uv_px[1] / k
-        h, w = rgb.shape[:2]
-        r = 60 // k
-        self._arm_search = (max(0, int(v) - r), min(h, int(v) + r), max(0, int(u) - r),
-                            min(w, int(u) + r))
-        return m.position_mm
+    def _arm_marker(self, view: FrameView, rgb: np.ndarray | None) -> np.ndarray | None:
+        """The arm marker's position (searched near where it was; the whole image every
+        15th frame while it is lost, e.g. under the hand)."""
+        if view.markers is not None and "arm" in view.markers:
+            m = view.markers["arm"]
+        else:
+            m = self._arm_detector.detect(rgb, view.depth_mm, view.rgb_scale)
+        return m.position_mm if m is not None and m.has_depth else None
 
     def _update_shape(self, t_s: float, depth: np.ndarray, marker: np.ndarray | None,
                       hand: HandModel | None) -> bool:
@@ -211,12 +198,12 @@ class ContactProcessor:
             res.status = "no_depth"
             return res
         t0 = time.perf_counter()
-        need_rgb = self.backend.needs_rgb or self.opt.track_arm_marker
+        need_rgb = (self.backend.needs_rgb or self.opt.track_arm_marker) and not (
+            view.markers is not None and {"hand", "arm"} <= set(view.markers))
         rgb = view.rgb() if need_rgb else None
         t1 = time.perf_counter()
         self.timing["colour"] += t1 - t0
-        marker = (self._arm_marker(rgb, view.depth_mm, view.rgb_scale)
-                  if self.opt.track_arm_marker else None)
+        marker = self._arm_marker(view, rgb) if self.opt.track_arm_marker else None
         if marker is not None and self.arm_marker_ref is not None:
             self.offset = marker - self.arm_marker_ref
         if isinstance(self.backend, MarkerBackend):

@@ -185,9 +185,27 @@ class ContactSession:
 
     # -- reading -----------------------------------------------------------------------------
 
-    def frames(self, reduce: int = 1) -> Iterator[CameraFrame]:
+    def time_range_ns(self) -> tuple[int, int]:
+        """First and last message log times of the file, ns."""
+        st = self.summary.statistics
+        if st is None:
+            raise SessionError(f"{self.path}: no statistics record")
+        return int(st.message_start_time), int(st.message_end_time)
+
+    def frames(self, reduce: int = 1, start_ns: int | None = None, end_ns: int | None = None
+               ) -> Iterator[CameraFrame]:
         """Depth frames in time order, each with the colour image of the same capture
-        (decoded on demand, reduced ``reduce`` times: 1, 2 or 4)."""
+        (decoded on demand, reduced ``reduce`` times: 1, 2 or 4); only frames whose own
+        timestamp is in ``[start_ns, end_ns)`` when given."""
+        margin = 500_000_000
+        lo = None if start_ns is None else start_ns - margin
+        hi = None if end_ns is None else end_ns + margin
+        for fr in self._frames(reduce, lo, hi):
+            if (start_ns is None or fr.time_ns >= start_ns) and \
+                    (end_ns is None or fr.time_ns < end_ns):
+                yield fr
+
+    def _frames(self, reduce: int, lo: int | None, hi: int | None) -> Iterator[CameraFrame]:
         from mcap_protobuf.decoder import DecoderFactory
 
         topics = [self.depth_channel.topic]
@@ -199,7 +217,8 @@ class ContactSession:
         pending_color: dict[int, Any] = {}
         pending_depth: list[tuple[int, np.ndarray]] = []
         index = 0
-        for schema, channel, message in reader.iter_messages(topics=topics):
+        for schema, channel, message in reader.iter_messages(topics=topics, start_time=lo,
+                                                             end_time=hi):
             d = decoders.get(channel.id)
             if d is None:
                 d = dec.decoder_for(channel.message_encoding, schema)
