@@ -125,3 +125,10 @@ def test_forearm_extraction_path_on_the_real_frame() -> None:
     assert fa.check.facing_camera == 1.0 and fa.check.neighbour_agreement > 0.98
     # what was kept lies in front of the support plane
     assert np.all(fa.points_mm @ fa.plane[:3] + fa.plane[3] > 0)
+
+
+def test_depth_points_match_the_calibration(rendered: dict[str, Any]) -> None:
+    cal, depth = rendered["cal"], rendered["depth"]
+    ref = cal.depth_to_points(depth).reshape(-1, 3)
+    ref = ref[np.isfinite(ref[:, 2])]
+    np.testing.assert_allclose(cloud.depth_points(cal, depth), ref, atol=1e-3)

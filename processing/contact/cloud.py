@@ -96,9 +96,21 @@ class Roi:
 
 
 def depth_points(calibration: KinectCalibration, depth_mm: np.ndarray) -> np.ndarray:
-    """(N, 3) float64 points (depth-camera frame, mm) of a depth image's valid pixels."""
-    pts = calibration.depth_to_points(depth_mm, frame="depth").reshape(-1, 3)
-    return np.asarray(pts[np.isfinite(pts[:, 2])], dtype=np.float64)
+    """(N, 3) float64 points (depth-camera frame, mm) of a depth image's valid pixels.
+
+    The same points as ``calibration.depth_to_points`` (a pixel's unprojected ray times its
+    depth), computed for the valid pixels only.
+    """
+    d = calibration.depth
+    z = np.asarray(depth_mm)
+    if z.shape != (d.height_px, d.width_px):
+        raise ValueError(f"depth image is {z.shape}, not ({d.height_px}, {d.width_px}) of "
+                         f"{calibration.depth_mode}")
+    rays, ok = d.ray_table()
+    valid = ok & (z > 0)
+    zz = z[valid].astype(np.float64)
+    r = rays[valid]
+    return np.stack([r[:, 0] * zz, r[:, 1] * zz, zz], axis=1)
 
 
 def voxel_downsample(points_mm: np.ndarray, voxel_mm: float) -> np.ndarray:
