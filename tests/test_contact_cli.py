@@ -257,3 +257,21 @@ def test_mediapipe_backend_needs_a_model() -> None:
             parse_backend("mediapipe", cal)
         pytest.skip("mediapipe is not installed here (optional extra; its wheels ship no "
                     "hand model and none may be downloaded): only the loader's errors run")
+
+
+def test_processing_contact_imports_no_driver_transport_or_acquire() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "import processing.contact.cli, processing.contact.session\n"
+            "import devices.kinect.calibration\n"
+            "bad = [m for m in sys.modules if m.startswith(('acquire', 'devices.sim')) or\n"
+            "       m in ('devices.transport', 'devices.emulator', 'devices.kinect.live',\n"
+            "             'devices.kinect.emulator') or m.endswith('.device')]\n"
+            "print(','.join(bad))\n")
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=root, env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"},
+                         check=True)
+    assert out.stdout.strip() == ""
