@@ -110,14 +110,18 @@ def bench_forearm(repeats: int = 7) -> dict[str, float]:
     _, cal, depth = _scene_frame()
     pts = cloud.depth_points(cal, depth)
     cloud.extract_forearm(pts)  # warm up open3d
-    times = []
+    times, times2 = [], []
     for _ in range(repeats):
         t0 = time.process_time()
         cloud.extract_forearm(pts)
         times.append(time.process_time() - t0)
+        t0 = time.process_time()
+        cloud.extract_forearm(cloud.depth_points(cal, depth, stride=2))
+        times2.append(time.process_time() - t0)
     t0 = time.perf_counter()
     cloud.depth_points(cal, depth)
     return {"extract_ms": round(1e3 * float(np.median(times)), 1),
+            "extract_stride2_ms": round(1e3 * float(np.median(times2)), 1),
             "depth_points_ms": round(1e3 * (time.perf_counter() - t0), 1),
             "points_in": len(pts)}
 

@@ -76,9 +76,10 @@ def rendered() -> dict[str, Any]:
             "cal": cal}
 
 
-def test_forearm_from_a_rendered_frame(rendered: dict[str, Any]) -> None:
+@pytest.mark.parametrize("stride", [1, 2])
+def test_forearm_from_a_rendered_frame(rendered: dict[str, Any], stride: int) -> None:
     emu, cal = rendered["emu"], rendered["cal"]
-    pts = cloud.depth_points(cal, rendered["depth"])
+    pts = cloud.depth_points(cal, rendered["depth"], stride=stride)
     fa = cloud.extract_forearm(pts)
     assert fa is not None and fa.check.ok
     pl, arm = emu.scene.placement, emu.scene.arm

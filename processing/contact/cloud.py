@@ -95,11 +95,13 @@ class Roi:
                              axis=1))
 
 
-def depth_points(calibration: KinectCalibration, depth_mm: np.ndarray) -> np.ndarray:
+def depth_points(calibration: KinectCalibration, depth_mm: np.ndarray, stride: int = 1
+                 ) -> np.ndarray:
     """(N, 3) float64 points (depth-camera frame, mm) of a depth image's valid pixels.
 
     The same points as ``calibration.depth_to_points`` (a pixel's unprojected ray times its
-    depth), computed for the valid pixels only.
+    depth), computed for the valid pixels only; ``stride`` > 1 takes every ``stride``-th pixel
+    of every ``stride``-th row (2: pixels 2.4 mm apart at 0.6 m, under a 2.5 mm voxel).
     """
     d = calibration.depth
     z = np.asarray(depth_mm)
@@ -107,6 +109,8 @@ def depth_points(calibration: KinectCalibration, depth_mm: np.ndarray) -> np.nda
         raise ValueError(f"depth image is {z.shape}, not ({d.height_px}, {d.width_px}) of "
                          f"{calibration.depth_mode}")
     rays, ok = d.ray_table()
+    if stride > 1:
+        rays, ok, z = rays[::stride, ::stride], ok[::stride, ::stride], z[::stride, ::stride]
     valid = ok & (z > 0)
     zz = z[valid].astype(np.float64)
     r = rays[valid]

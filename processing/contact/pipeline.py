@@ -56,6 +56,7 @@ class Options:
     method: str = "paper"
     roi: cloud.Roi = field(default_factory=cloud.Roi)
     voxel_mm: float = 2.5
+    pixel_stride: int = 1
     plane_mm: float = 6.0
     angle_deg: float = 35.0
     mesh_step_mm: float = 2.5
@@ -156,7 +157,7 @@ class ContactProcessor:
 
     def _update_shape(self, t_s: float, depth: np.ndarray, marker: np.ndarray | None,
                       hand: HandModel | None) -> bool:
-        pts = cloud.depth_points(self.cal, depth)
+        pts = cloud.depth_points(self.cal, depth, stride=self.opt.pixel_stride)
         fa = cloud.extract_forearm(pts, roi=self.opt.roi, voxel_mm=self.opt.voxel_mm,
                                    plane_mm=self.opt.plane_mm, angle_deg=self.opt.angle_deg,
                                    near_mm=marker)
