@@ -37,7 +37,13 @@ from processing.contact import cloud
 from processing.contact.attributes import FrameContact, paper_frame, sdf_frame
 from processing.contact.equations import ArmCloud, arm_axes
 from processing.contact.handmodel import MIDDLE_MCP, HandMesh, HandModel, rigid_fit
-from processing.contact.hands import FrameView, HandBackend, MarkerBackend, MarkerDetector
+from processing.contact.hands import (
+    FrameView,
+    HandBackend,
+    HandEstimate,
+    MarkerBackend,
+    MarkerDetector,
+)
 
 if TYPE_CHECKING:
     from devices.kinect.calibration import KinectCalibration
@@ -137,6 +143,7 @@ class ContactProcessor:
         self.offset = np.zeros(3)
         self.in_touch = False
         self.last_shape_t = -np.inf
+        self.last_touch_t = -np.inf
         self.shapes = 0
         self._meshes = _MeshCache(self.opt.mesh_step_mm, self.opt.rigid_tolerance_mm)
         self._arm_detector = MarkerDetector(calibration, cloud.ARM_MARKER_HSV, window_px=60,
@@ -189,6 +196,38 @@ class ContactProcessor:
 
     # -- frames ------------------------------------------------------------------------------
 
+    def _follow_arm(self, marker: np.ndarray | None) -> None:
+        """Move the held shape with the arm marker."""
+        if marker is not None and self.arm_marker_ref is not None:
+            self.offset = marker - self.arm_marker_ref
+        elif marker is not None and self.arm is not None and not self.in_touch:
+            # hidden when the shape was taken: its first sighting since is the reference
+            self.arm_marker_ref = marker - self.offset
+
+    def _estimate(self, view: FrameView) -> HandEstimate:
+        if isinstance(self.backend, MarkerBackend):
+            self.backend.hold = self.in_touch
+            if self.backend.default_axes is None and self.forearm is not None:
+                vt, lg, _ = arm_axes(self.forearm.vertical())
+                self.backend.default_axes = (vt, lg)
+        return self.backend.estimate(view)
+
+    def _maybe_shape(self, view: FrameView, marker: np.ndarray | None,
+                     hand: HandModel | None, res: FrameResult) -> None:
+        """Take the arm's shape, while no touch is going on and the hand is clear."""
+        if self.in_touch or view.t_s - self.last_shape_t < self.opt.shape_interval_s:
+            return
+        if hand is None:  # unknown where the hand is: not right after a touch
+            clear = view.t_s - self.last_touch_t > 1.0
+        else:
+            clear = self.arm is None or sdf_frame(
+                self.arm, hand, self.offset, reach_mm=self.opt.clear_mm
+            ).min_gap_mm >= self.opt.clear_mm
+        if clear:
+            res.arm_changed = self._update_shape(view.t_s, view.depth_mm, marker, hand)
+            if res.arm_changed and self.forearm is not None:
+                res.arm_points_mm = self.forearm.points_mm
+
     def process(self, view: FrameView, index: int = 0, time_ns: int = 0,
                 viz: bool = False) -> FrameResult:
         """One frame: ``view`` carries depth, lazy colour and the joints stream's value."""
@@ -205,26 +244,12 @@ class ContactProcessor:
         t1 = time.perf_counter()
         self.timing["colour"] += t1 - t0
         marker = self._arm_marker(view, rgb) if self.opt.track_arm_marker else None
-        if marker is not None and self.arm_marker_ref is not None:
-            self.offset = marker - self.arm_marker_ref
-        if isinstance(self.backend, MarkerBackend):
-            self.backend.hold = self.in_touch
-            if self.backend.default_axes is None and self.forearm is not None:
-                vt, lg, _ = arm_axes(self.forearm.vertical())
-                self.backend.default_axes = (vt, lg)
-        est = self.backend.estimate(view)
+        self._follow_arm(marker)
+        est = self._estimate(view)
         t2 = time.perf_counter()
         self.timing["hand"] += t2 - t1
         hand = HandModel(est.joints_mm) if est.joints_mm is not None else None
-        # the arm's shape, while no touch is going on and the hand is clear
-        if not self.in_touch and view.t_s - self.last_shape_t >= self.opt.shape_interval_s:
-            clear = hand is None or self.arm is None or \
-                sdf_frame(self.arm, hand, self.offset, reach_mm=self.opt.clear_mm).min_gap_mm \
-                >= self.opt.clear_mm
-            if clear:
-                res.arm_changed = self._update_shape(view.t_s, view.depth_mm, marker, hand)
-                if res.arm_changed and self.forearm is not None:
-                    res.arm_points_mm = self.forearm.points_mm
+        self._maybe_shape(view, marker, hand, res)
         t3 = time.perf_counter()
         self.timing["arm"] += t3 - t2
         res.arm_offset_mm = self.offset.copy()
@@ -250,6 +275,8 @@ class ContactProcessor:
         if viz and len(fc.arm_contact):
             res.contact_points_mm = self.arm.points_mm[fc.arm_contact] + self.offset
         self.in_touch = fc.contact
+        if fc.contact:
+            self.last_touch_t = view.t_s
         return res
 
     def _attributes(self, hand: HandModel, joints: np.ndarray, res: FrameResult,
