@@ -1,10 +1,13 @@
 """Frame by frame: the arm's shape and position, the hand, the attributes.
 
-The arm's shape (paper section 2.1) is extracted while no touch is going on and the hand is
-clear of the arm (every ``shape_interval_s``), merged with the previous shape where the new one
-has no point (the hand hides part of the arm in any one frame), and held during a touch. Its
-position follows the arm marker: the shape is moved by the marker's displacement since the
-shape was taken (when the marker is not seen, the last displacement is kept).
+The arm's shape (paper section 2.1) is extracted while no touch is going on (every
+``shape_interval_s``), without the points within ``clear_mm / 2`` of the hand (the hand's
+model says where it is; with the hand lost, not within 1 s of a touch), merged with the
+previous shape where the new one has no point (the hand hides part of the arm in any one
+frame: a hand resting over the arm between trials would otherwise hide that part for good),
+and held during a touch. Its position follows the arm marker: the shape is moved by the
+marker's displacement since the shape was taken (when the marker is not seen, the last
+displacement is kept).
 
 Per-frame statuses (never a fabricated value: a frame without a status ``ok`` has no contact
 flag or attributes):
@@ -69,7 +72,7 @@ class Options:
     reach_mm: float = 12.0
     out_of_reach_mm: float = 120.0
     clear_mm: float = 25.0
-    shape_interval_s: float = 2.0
+    shape_interval_s: float = 1.0
     track_arm_marker: bool = True
     rigid_tolerance_mm: float = 1.0
 
@@ -217,13 +220,9 @@ class ContactProcessor:
         """Take the arm's shape, while no touch is going on and the hand is clear."""
         if self.in_touch or view.t_s - self.last_shape_t < self.opt.shape_interval_s:
             return
-        if hand is None:  # unknown where the hand is: not right after a touch
-            clear = view.t_s - self.last_touch_t > 1.0
-        else:
-            clear = self.arm is None or sdf_frame(
-                self.arm, hand, self.offset, reach_mm=self.opt.clear_mm
-            ).min_gap_mm >= self.opt.clear_mm
-        if clear:
+        # with the hand known, the points near it are left out (and the old shape kept
+        # there); with the hand unknown, not right after a touch
+        if hand is not None or view.t_s - self.last_touch_t > 1.0:
             res.arm_changed = self._update_shape(view.t_s, view.depth_mm, marker, hand)
             if res.arm_changed and self.forearm is not None:
                 res.arm_points_mm = self.forearm.points_mm
