@@ -88,3 +88,10 @@ class FileGuard:
         if (st.st_dev, st.st_ino) != self._ident:
             return f"the session file {self.path} was replaced by another file while recording"
         return None
+
+
+def clean_text(text: str) -> str:
+    """``text`` as valid Unicode: bytes that were not UTF-8 (kept by Python as lone
+    surrogates, ``surrogateescape``) become U+FFFD, so a note can always be written
+    (issue 13: a Latin-1 byte in an operator note ended the recording)."""
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "replace")

@@ -11,19 +11,14 @@ import sys
 import time
 from typing import IO, TYPE_CHECKING, Any
 
+from acquire.faults import clean_text
+
 if TYPE_CHECKING:
     from acquire.session import DeviceStatus, Session
 
 log = logging.getLogger(__name__)
 
 __all__ = ["StatusDisplay", "clean_text", "read_operator_line", "status_lines"]
-
-
-def clean_text(text: str) -> str:
-    """``text`` as valid Unicode: bytes that were not UTF-8 (kept by Python as lone
-    surrogates, ``surrogateescape``) become U+FFFD, so a note can always be written
-    (issue 13: a Latin-1 byte in an operator note ended the recording)."""
-    return text.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
 
 
 def read_operator_line(stream: IO[str] | None = None) -> str | None:

@@ -39,8 +39,7 @@ from typing import Any, Protocol
 from acquire import __version__
 from acquire.clock import ClockModel, SessionClock
 from acquire.config import LoadedRig
-from acquire.faults import FileGuard
-from acquire.live import clean_text
+from acquire.faults import FileGuard, clean_text
 from acquire.store import SessionWriter, StoreError
 from acquire.trials import Trial, cue_text, plan_trials
 from devices.base import Calibrated, Device, HasEvents, Sample, StreamSpec

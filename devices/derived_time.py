@@ -7,7 +7,7 @@ derive device time as ``index / rate``, so either mistake shifts every later tim
 
 :class:`ArrivalIndexer` numbers the values from what cannot be faked: time. A value cannot
 arrive before it was measured, so with the stream's clock fitted to the *lower envelope* of
-(device time, arrival) points (:class:`acquire.clock.ClockModel`), the arrivals of a correctly
+(device time, arrival) points (:class:`devices.clockfit.ClockModel`), the arrivals of a correctly
 numbered stream lie on or above the line. When ``L`` values were lost, every later arrival
 lies at least ``L`` periods above it, for good; a mere delay (a stalled reader, a USB burst)
 passes. So:
@@ -40,7 +40,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
-from acquire.clock import ClockModel
+from devices.clockfit import ClockModel
 
 __all__ = ["EV_SAMPLES_LOST", "ArrivalIndexer"]
 

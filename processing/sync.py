@@ -3,7 +3,7 @@
 While recording, each stream's clock is fitted online (``acquire.clock.ClockModel``) from
 the samples seen so far. Afterwards the whole session is known, so :func:`sync_session`
 refits each stream once over all its samples, with the same lower-envelope estimator
-(:mod:`processing.clockfit`):
+(:mod:`devices.clockfit`):
 
 - a stream is split into segments where its device clock goes backwards or jumps against
   the host by more than ``reset_threshold_s`` (a reset), where its sequence numbers restart,
@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from devices.clockfit import fit_lower_envelope
 from devices.sessionfile import (
     CH_DEVICE,
     CH_NOMINAL_RATE_HZ,
@@ -46,7 +47,6 @@ from devices.sessionfile import (
     TRUTH_PREFIX,
     truth_clock_topic,
 )
-from processing.clockfit import fit_lower_envelope
 from processing.session import Session, open_session
 
 log = logging.getLogger(__name__)

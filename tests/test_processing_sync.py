@@ -12,8 +12,8 @@ from acquire.cli import main
 from acquire.clock import ClockModel
 from acquire.store import SessionWriter
 from devices.base import StreamSpec
+from devices.clockfit import LowerEnvelope, fit_lower_envelope
 from devices.schemas import json_schema
-from processing.clockfit import LowerEnvelope, fit_lower_envelope
 from processing.sync import segment_bounds, sync_session, sync_stream
 
 S0_NS = 1_800_000_000_000_000_000  # session time at scene time 0

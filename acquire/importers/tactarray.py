@@ -21,7 +21,7 @@ Alignment (``align``):
   windows agree. Dynamic time warping then checks the residual: the warping path between the
   aligned signals gives, at every active instant, how far the best match still is (median
   and 95th percentile, in s and in mat frames). The cross-correlation, the drift fit and
-  DTW are :mod:`processing.align` and :mod:`processing.clockfit` (DTW: dtaidistance's C).
+  DTW are :mod:`processing.align` and :mod:`devices.clockfit` (DTW: dtaidistance's C).
 
 Defects of the export (missing cells, short or long lines, unreadable times, times that do not
 increase, gaps in the frame index) are counted and reported, never silently dropped; an
@@ -329,8 +329,8 @@ def align_signals(t_mat_s: np.ndarray, mat: np.ndarray, t_ref_s: np.ndarray, ref
         a second away from the chosen one (``runner_up_offset_s``, ``runner_up_correlation``),
         the others the windows of the drift fit (``t_mat_s``, ``offset_s``, ``correlation``).
     """
+    from devices.clockfit import fit_drift as fit_offset_drift
     from processing.align import xcorr_lag
-    from processing.clockfit import fit_drift as fit_offset_drift
 
     dt = 1.0 / grid_hz
     m0, mu = _uniform(t_mat_s, mat, dt)

@@ -12,9 +12,11 @@ Skelly and Towsley, INFOCOM '99; Zhang, Liu and Xia, INFOCOM '02). Delay spikes 
 points above the hull, so they cannot move it. The constant minimum latency stays in ``a``:
 timestamps alone cannot see it.
 
-:class:`LowerEnvelope` keeps the hull online, one point at a time (``acquire.clock.ClockModel``
-uses it while recording); :func:`fit_lower_envelope` does the same fit for whole arrays
-(:mod:`processing.sync`). Both return the same line for the same points.
+:class:`LowerEnvelope` keeps the hull online, one point at a time; :class:`ClockModel` splits it
+into segments and is what the recorder (per stream) and the drivers without a sample counter
+(:mod:`devices.derived_time`) use while recording; :func:`fit_lower_envelope` does the same fit
+for whole arrays (:mod:`processing.sync`). Both return the same line for the same points. The
+module imports neither acquisition nor processing, so every side may use it.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["EnvelopeFit", "LowerEnvelope", "fit_drift", "fit_lower_envelope", "lower_hull"]
+__all__ = ["ClockEstimate", "ClockModel", "EnvelopeFit", "LowerEnvelope", "fit_drift",
+           "fit_lower_envelope", "lower_hull"]
 
 
 @dataclass(frozen=True)
@@ -207,3 +210,102 @@ def fit_drift(t_s: np.ndarray, offset_s: np.ndarray,
     t_ref = float(np.average(t, weights=w))
     slope, icpt = np.polyfit(t - t_ref, o, 1, w=w)
     return float(icpt), float(slope * 1e6), t_ref
+
+
+@dataclass(frozen=True)
+class ClockEstimate:
+    """The current fit of one stream's clock.
+
+    Attributes
+    ----------
+    offset_ns
+        Host time (monotonic ns) at device time ``device_ref_ns``.
+    skew_ppm
+        Rate error of the device clock against the host's, in parts per million
+        (positive: the device clock runs slow, host time passes faster).
+    device_ref_ns
+        Device time the offset refers to (the segment's first).
+    points
+        Samples in the current segment.
+    hull_points
+        Vertices of the lower hull (the minimum-delay samples).
+    segment
+        Segment number (0 first; increases at resets and gaps).
+    last_delay_ns
+        Delay of the latest sample above the fitted line (transport and buffering), ns.
+    """
+
+    offset_ns: int
+    skew_ppm: float
+    device_ref_ns: int
+    points: int
+    hull_points: int
+    segment: int
+    last_delay_ns: int
+
+
+class ClockModel:
+    """Online lower-envelope estimate of offset and drift for one stream.
+
+    Parameters
+    ----------
+    reset_threshold_s
+        A sample whose host time departs from the fit by more than this (either way)
+        starts a new segment (a clock reset).
+    gap_s
+        Host silence after which a new segment starts (a reconnect).
+    """
+
+    def __init__(self, reset_threshold_s: float = 1.0, gap_s: float = 5.0) -> None:
+        self.reset_threshold_ns = reset_threshold_s * 1e9
+        self.gap_ns = gap_s * 1e9
+        self.segment = -1
+        self._start_segment()
+
+    def _start_segment(self) -> None:
+        self.segment += 1
+        self._x0: int | None = None
+        self._y0 = 0
+        self._env = LowerEnvelope()  # x: device ns from x0, y: host ns from y0
+        self._last_x = float("-inf")
+        self._last_y = 0.0
+        self._last_delay = 0.0
+
+    def add(self, device_ns: int, host_ns: int) -> None:
+        """Add one (device time, host arrival time) pair, in ns."""
+        if self._x0 is None:
+            self._x0, self._y0 = device_ns, host_ns
+        x = float(device_ns - self._x0)
+        y = float(host_ns - self._y0)
+        if self._env.n:
+            predicted = self._predict(x)
+            if (x < self._last_x or abs(y - predicted) > self.reset_threshold_ns
+                    or y - self._last_y > self.gap_ns):
+                self._start_segment()
+                self.add(device_ns, host_ns)
+                return
+        self._env.add(x, y)
+        self._last_x, self._last_y = x, y
+        self._last_delay = max(0.0, y - self._predict(x))
+
+    def _predict(self, x: float) -> float:
+        return self._env.predict(x)
+
+    def to_host(self, device_ns: int) -> int:
+        """Estimated host monotonic time (ns) at which a sample of device time was taken."""
+        if self._x0 is None:
+            return device_ns
+        return self._y0 + round(self._predict(float(device_ns - self._x0)))
+
+    def estimate(self) -> ClockEstimate:
+        """The current fit."""
+        a, b = self._env.fit()
+        return ClockEstimate(
+            offset_ns=self._y0 + round(a),
+            skew_ppm=(b - 1.0) * 1e6,
+            device_ref_ns=self._x0 or 0,
+            points=self._env.n,
+            hull_points=len(self._env.hx),
+            segment=self.segment,
+            last_delay_ns=round(self._last_delay),
+        )
