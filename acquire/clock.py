@@ -1,7 +1,9 @@
 """Session time and per-stream clock models.
 
-Host time is ``time.monotonic_ns()`` taken when a sample's bytes arrive; the session anchors it
-to UTC once, at start (:class:`SessionClock`). Every stream gets a :class:`ClockModel`:
+Host time is the monotonic clock of the time base (:func:`devices.timebase.now_ns`:
+``time.monotonic_ns()``, or the virtual clock of a simulation) taken when a sample's bytes
+arrive; the session anchors it to UTC once, at start (:class:`SessionClock`). Every stream
+gets a :class:`ClockModel`:
 
     host = offset + (1 + skew) * device + delay,   delay >= 0
 
@@ -20,8 +22,9 @@ reconnect); processing refits over the whole session.
 from __future__ import annotations
 
 import bisect
-import time
 from dataclasses import dataclass
+
+from devices import timebase
 
 __all__ = ["ClockEstimate", "ClockModel", "SessionClock"]
 
@@ -30,13 +33,14 @@ class SessionClock:
     """The session's time base: host monotonic ns anchored once to UTC.
 
     ``to_session(host_ns)`` gives ns since the Unix epoch on the host's monotonic clock, so
-    the session's times never jump when NTP steps the wall clock.
+    the session's times never jump when NTP steps the wall clock. Both clocks are the time
+    base's (:mod:`devices.timebase`): on a virtual clock, the simulation's start in UTC.
     """
 
     def __init__(self) -> None:
-        mono1 = time.monotonic_ns()
-        utc = time.time_ns()
-        mono2 = time.monotonic_ns()
+        mono1 = timebase.now_ns()
+        utc = timebase.utc_ns()
+        mono2 = timebase.now_ns()
         self.monotonic_anchor_ns = (mono1 + mono2) // 2
         self.utc_anchor_ns = utc
         self.offset_ns = utc - self.monotonic_anchor_ns
@@ -47,7 +51,7 @@ class SessionClock:
 
     def now(self) -> int:
         """Session time now."""
-        return time.monotonic_ns() + self.offset_ns
+        return timebase.now_ns() + self.offset_ns
 
 
 @dataclass(frozen=True)

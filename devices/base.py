@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import abc
 import logging
-import time
 import warnings
 from collections import deque
 from collections.abc import Mapping, Sequence
@@ -21,6 +20,7 @@ from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
+from devices import timebase
 from devices.errors import DeviceError, DeviceInitError, SettingsError, TouchrigError
 from devices.schemas import Schema
 
@@ -85,7 +85,7 @@ class Sample:
         The instrument's own clock, in ns; when the instrument has none, the sample index over
         the nominal rate, with ``device_time_derived`` set.
     host_time_ns
-        ``time.monotonic_ns()`` when the bytes arrived.
+        Host monotonic time (:func:`devices.timebase.now_ns`) when the bytes arrived.
     payload
         What the stream's schema encodes.
     device_time_derived
@@ -301,9 +301,9 @@ class Device(abc.ABC):
             return self._pending.popleft()
         if self._state != "started":
             raise DeviceError(self.name, f"read() while {self._state}", fix="call start() first")
-        deadline = time.monotonic() + timeout_s
+        deadline = timebase.monotonic() + timeout_s
         while True:
-            remaining = max(0.0, deadline - time.monotonic())
+            remaining = max(0.0, deadline - timebase.monotonic())
             if self._replay is not None:
                 got: Sequence[Sample] = self._replay.read(remaining)
             else:
@@ -311,7 +311,7 @@ class Device(abc.ABC):
             if got:
                 self._pending.extend(got)
                 return self._pending.popleft()
-            if time.monotonic() >= deadline:
+            if timebase.monotonic() >= deadline:
                 return None
 
     def reconnect(self) -> None:

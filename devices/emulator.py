@@ -3,7 +3,12 @@
 An emulator is started by the ``sim://<plugin>?<options>`` transport. It creates the link,
 a real OS pseudo-terminal (``link=pty``) or a loopback TCP socket (``link=tcp``), runs its
 protocol loop on a thread, and returns the URL of the driver's end. The driver then opens
-that end exactly as it would open the instrument.
+that end exactly as it would open the instrument. On a virtual time base
+(:mod:`devices.timebase`, ``touchrig simulate``) the link is an in-memory pipe
+(:mod:`devices.memlink`, ``mem://``) whatever ``link`` says, since OS I/O runs on real time;
+the driver reads it through the same parser.
+
+Emulators read the time, sleep and wait through :mod:`devices.timebase` only.
 
 Pseudo-terminal links are published under a stable symlink (``.../ttySIM0``), so that a test
 can pull the cable (:meth:`Emulator.unplug`) and plug it back (:meth:`Emulator.replug`) and
@@ -20,6 +25,7 @@ import os
 import select
 import socket
 import tempfile
+import termios
 import threading
 import time
 import tty
@@ -28,15 +34,16 @@ from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
+from devices import memlink, timebase
 from devices.errors import TransportURLError
+from devices.memlink import LinkClosedError
 
 log = logging.getLogger(__name__)
 
 __all__ = ["Emulator", "EmulatorLink", "EmulatorOptions", "LinkClosedError"]
 
-
-class LinkClosedError(Exception):
-    """The emulator's end of the link was closed (unplugged or stopping)."""
+_SPEEDS = {getattr(termios, name): int(name[1:]) for name in dir(termios)
+           if name.startswith("B") and name[1:].isdigit()}
 
 
 class EmulatorOptions(BaseModel):
@@ -108,6 +115,17 @@ class EmulatorLink:
             raise LinkClosedError
         return data
 
+    def host_baudrate(self) -> int | None:
+        """The line speed the driver set on the pseudo-terminal (-1: not a standard one);
+        None on a socket."""
+        if self.sock is not None:
+            return None
+        try:
+            speed = termios.tcgetattr(self.fd)[4]
+        except (termios.error, OSError):
+            return None
+        return _SPEEDS.get(speed, -1)
+
     def close(self) -> None:
         if self.closed:
             return
@@ -150,13 +168,14 @@ class Emulator(abc.ABC):
         self.sim = sim
         #: The rig's name of the device this emulator stands in for.
         self.device = device or self.plugin
-        self.stopping = threading.Event()
-        self.link: EmulatorLink | None = None
+        self.stopping = timebase.Flag(f"{self.device} stopping")
+        self.link: EmulatorLink | memlink.MemoryLinkEnd | None = None
         self._thread: threading.Thread | None = None
         self._tmpdir: tempfile.TemporaryDirectory[str] | None = None
         self._symlink: str | None = None
         self._listener: socket.socket | None = None
-        self._plugged = threading.Event()
+        self._plugged = timebase.Flag(f"{self.device} plugged")
+        self._pipe_url: str | None = None
         self.driver_url = ""
 
     @classmethod
@@ -175,9 +194,19 @@ class Emulator(abc.ABC):
 
     # -- life cycle ----------------------------------------------------------------------
 
+    @property
+    def link_kind(self) -> str:
+        """``pty``, ``tcp`` or ``memory`` (on a virtual time base)."""
+        return "memory" if self._pipe_url is not None else str(self.options.link)
+
     def start(self) -> str:
         """Create the link, start the protocol thread, return the driver's URL."""
-        if self.options.link == "pty":
+        if not timebase.current().real_io:
+            self._pipe_url, pipe = memlink.register(f"{self.plugin}-{self.device}")
+            self.link = memlink.MemoryLinkEnd(pipe)
+            self.driver_url = self._pipe_url
+            self._plugged.set()
+        elif self.options.link == "pty":
             self._tmpdir = tempfile.TemporaryDirectory(prefix=f"touchrig-sim-{self.plugin}-")
             self._symlink = os.path.join(self._tmpdir.name, "ttySIM0")
             self._plug_pty()
@@ -188,10 +217,7 @@ class Emulator(abc.ABC):
             port = self._listener.getsockname()[1]
             self.driver_url = f"tcp://127.0.0.1:{port}"
             self._plugged.set()
-        self._thread = threading.Thread(
-            target=self._run, name=f"emulator-{self.plugin}", daemon=True
-        )
-        self._thread.start()
+        self._thread = timebase.start_thread(self._run, f"emulator-{self.plugin}-{self.device}")
         log.debug("emulator %s listening at %s", self.plugin, self.driver_url)
         return self.driver_url
 
@@ -200,9 +226,11 @@ class Emulator(abc.ABC):
         self.stopping.set()
         self._plugged.set()
         if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=5)
+            timebase.join(self._thread, 5)
         if self.link is not None:
             self.link.close()
+        if self._pipe_url is not None:
+            memlink.unregister(self._pipe_url.removeprefix("mem://"))
         if self._slave_fd is not None:
             with contextlib.suppress(OSError):
                 os.close(self._slave_fd)
@@ -247,7 +275,7 @@ class Emulator(abc.ABC):
 
     def replug(self) -> None:
         """Plug the cable back: the same path appears again, the instrument restarts."""
-        if self.options.link != "pty":
+        if self.link_kind != "pty":
             raise NotImplementedError("replug is available on pty links")
         self._plug_pty()
 
@@ -255,7 +283,7 @@ class Emulator(abc.ABC):
 
     def _run(self) -> None:
         while not self.stopping.is_set():
-            if self.options.link == "tcp" and not self._accept():
+            if self.link_kind == "tcp" and not self._accept():
                 continue
             if not self._plugged.wait(0.05):
                 continue
@@ -266,7 +294,9 @@ class Emulator(abc.ABC):
             except Exception:
                 log.exception("emulator %s failed", self.plugin)
                 return
-            if self.options.link == "tcp" and self.link is not None:
+            if self.link_kind == "memory":
+                return
+            if self.link_kind == "tcp" and self.link is not None:
                 self.link.close()
                 self.link = None
             elif not self.stopping.is_set():
@@ -293,8 +323,9 @@ class Emulator(abc.ABC):
         """
 
     def sleep_until(self, t_monotonic: float) -> bool:
-        """Sleep until ``t_monotonic``; False when stopping was requested meanwhile."""
-        left = t_monotonic - time.monotonic()
+        """Sleep until ``t_monotonic`` (s, :func:`devices.timebase.monotonic`); False when
+        stopping was requested meanwhile."""
+        left = t_monotonic - timebase.monotonic()
         if left > 0:
             return not self.stopping.wait(left)
         return not self.stopping.is_set()

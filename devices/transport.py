@@ -18,6 +18,9 @@ URL grammar (each scheme refuses options it does not know, listing the ones it a
 ``can://INTERFACE/CHANNEL?bitrate=500000``
     A python-can bus (socketcan, pcan, kvaser, vector, serial, virtual...), opened by the
     ``can`` plugin; its options are validated there.
+``mem://NAME``
+    The driver's end of an emulator's in-memory link (:mod:`devices.memlink`), which
+    ``sim://`` hands out on a virtual time base (``touchrig simulate``).
 ``udp://BIND_HOST:PORT?rcvbuf_bytes=1048576``
     A UDP socket listening for datagrams (network bridges that send, such as the
     ``tactarray`` bridge), opened by the plugin.
@@ -40,6 +43,7 @@ from dataclasses import dataclass, field
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
+from devices import memlink
 from devices.errors import (
     DeviceDisconnectedError,
     DeviceInitError,
@@ -77,6 +81,7 @@ SCHEMES: dict[str, set[str] | None] = {
     "replay": _REPLAY_OPTIONS,
     "can": None,  # can://INTERFACE/CHANNEL?...: opened by the can plugin through python-can
     "udp": {"rcvbuf_bytes"},  # udp://BIND_HOST:PORT: datagram bridges, opened by the plugin
+    "mem": set(),  # mem://NAME: an emulator's in-memory link (devices.memlink)
 }
 
 _BARE_PATH = re.compile(r"^(/|\./|\.\./|COM\d+$|\\\\\.\\)")
@@ -433,6 +438,42 @@ class UsbTransport(Transport):
         UsbTransport.__init__(self, self.url, self.device, vid, pid, options, find=find)
 
 
+class MemoryTransport(Transport):
+    """The driver's end of an emulator's in-memory link (``mem://NAME``)."""
+
+    def __init__(self, url: str, device: str, name: str, settings: Mapping[str, Any]) -> None:
+        super().__init__(url, device)
+        pipe = memlink.lookup(name)
+        if pipe is None:
+            raise DeviceNotFoundError(device, f"no in-memory link {url}", setting="url",
+                                      fix="mem:// links are made by sim:// emulators")
+        self.pipe = pipe
+        pipe.host_settings = dict(settings)
+
+    def read(self, max_bytes: int = 65536, timeout_s: float = 0.1) -> bytes:
+        try:
+            return self.pipe.driver_read(max_bytes, timeout_s)
+        except memlink.MemoryLinkClosedError as err:
+            raise DeviceDisconnectedError(self.device, f"{self.url} was closed") from err
+
+    def write(self, data: bytes) -> None:
+        try:
+            self.pipe.driver_write(data)
+        except memlink.MemoryLinkClosedError as err:
+            raise DeviceDisconnectedError(self.device, f"{self.url} was closed") from err
+
+    def set_baudrate(self, baudrate: int) -> None:
+        assert self.pipe.host_settings is not None
+        self.pipe.host_settings["baudrate"] = baudrate
+
+    def close(self) -> None:
+        pass  # the emulator owns the pipe
+
+    def reopen(self) -> None:
+        if self.pipe.closed:
+            raise DeviceNotFoundError(self.device, f"{self.url} is closed")
+
+
 class SimTransport(Transport):
     """A running emulator and the driver's end of its link; closing stops the emulator."""
 
@@ -540,6 +581,8 @@ def open_transport(
         if not m:
             raise TransportURLError(f"{url!r}: expected usb://VID:PID in hex, e.g. usb://04b4:1005")
         return UsbTransport(url, device, int(m.group(1), 16), int(m.group(2), 16), parsed)
+    if parsed.scheme == "mem":
+        return MemoryTransport(url, device, parsed.target, serial_defaults or {})
     if parsed.scheme == "sim":
         cls = emulator_class(parsed.target)
         options = {k: v[-1] for k, v in parsed.options.items()}

@@ -34,12 +34,12 @@ command) and ``boot_banner`` (the start of the boot message, documented only as 
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Sequence
 from typing import Any, ClassVar, Literal
 
 from pydantic import Field, field_validator, model_validator
 
+from devices import timebase
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
 from devices.errors import (
     DeviceDisconnectedError,
@@ -318,9 +318,9 @@ class ILD1402(Device):
         self.transport.flush_input()
         self._parser.reset()
         heard = False
-        deadline = time.monotonic() + timeout_s
+        deadline = timebase.monotonic() + timeout_s
         next_query = 0.0
-        while (now := time.monotonic()) < deadline:
+        while (now := timebase.monotonic()) < deadline:
             if now >= next_query:
                 self.transport.write(p.PROTOCOL_QUERY)
                 next_query = now + _QUERY_REPEAT_S
@@ -355,9 +355,9 @@ class ILD1402(Device):
 
     def _legacy_reply(self, code: int) -> p.Legacy1401Reply | None:
         """The 1401-protocol reply to command ``code`` within ``reply_timeout_s``."""
-        deadline = time.monotonic() + self.settings.reply_timeout_s
+        deadline = timebase.monotonic() + self.settings.reply_timeout_s
         legacy = p.StreamParser("binary", self._banner, legacy=True)
-        while time.monotonic() < deadline:
+        while timebase.monotonic() < deadline:
             for ev in legacy.feed(self.transport.read(4096, 0.05)):
                 if isinstance(ev, p.Legacy1401Reply) and ev.code & 0x3F == code:
                     return ev
@@ -367,10 +367,10 @@ class ILD1402(Device):
         """Wait for the sensor to come back after a reset, then check its protocol."""
         s = self.settings
         self._parser.reset()
-        start = time.monotonic()
+        start = timebase.monotonic()
         deadline = start + s.boot_timeout_s
         next_query = start + _FIRST_QUERY_DELAY_S
-        while (now := time.monotonic()) < deadline:
+        while (now := timebase.monotonic()) < deadline:
             if now >= next_query:
                 self.transport.write(p.PROTOCOL_QUERY)
                 next_query = now + _QUERY_REPEAT_S
@@ -402,13 +402,13 @@ class ILD1402(Device):
         """
         s = self.settings
         self.transport.write(p.encode_command(command, *data))
-        deadline = time.monotonic() + s.reply_timeout_s
-        while (left := deadline - time.monotonic()) > 0:
+        deadline = timebase.monotonic() + s.reply_timeout_s
+        while (left := deadline - timebase.monotonic()) > 0:
             events = self._parser.feed(self.transport.read(65536, min(left, 0.05)))
             for i, ev in enumerate(events):
                 if isinstance(ev, p.Reply) and ev.command == command:
                     self._backlog = events[i + 1:]
-                    self._backlog_host_ns = time.monotonic_ns()
+                    self._backlog_host_ns = timebase.now_ns()
                     try:
                         return ev.raise_for_error()
                     except p.SensorError as err:
@@ -434,7 +434,7 @@ class ILD1402(Device):
         self._seq = 0
         self._first = True
         self._command(p.Command.DAT_OUT_ON)
-        self._last_data_s = time.monotonic()
+        self._last_data_s = timebase.monotonic()
 
     def _stop(self) -> None:
         try:
@@ -449,7 +449,7 @@ class ILD1402(Device):
             self._backlog = []
         else:
             data = self.transport.read(65536, timeout_s)
-            host_ns = time.monotonic_ns()
+            host_ns = timebase.now_ns()
             if not data:
                 self._check_silence()
                 return ()
@@ -479,14 +479,14 @@ class ILD1402(Device):
             else:
                 log.debug("%s: %r while streaming", self.name, ev)
         if out:
-            self._last_data_s = time.monotonic()
+            self._last_data_s = timebase.monotonic()
         else:
             self._check_silence()
         return out
 
     def _check_silence(self) -> None:
         limit = self.settings.data_timeout_s
-        if limit and time.monotonic() - self._last_data_s > limit:
+        if limit and timebase.monotonic() - self._last_data_s > limit:
             raise DeviceDisconnectedError(
                 self.name, f"no measurement from {self.url} for {limit} s",
                 setting="settings.data_timeout_s",

@@ -44,8 +44,6 @@ from __future__ import annotations
 
 import logging
 import math
-import termios
-import time
 import warnings
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
@@ -54,6 +52,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from pydantic import Field, field_validator
 
+from devices import timebase
 from devices.emulator import Emulator, EmulatorOptions
 from devices.ild1402 import protocol as p
 
@@ -65,8 +64,6 @@ __all__ = ["ILD1402Emulator", "ILD1402Options"]
 LAG_CYCLES = 4
 #: Bit times of one byte on an 8N1 line (the real pacing of the bytes).
 _BITS_PER_BYTE = 10
-_SPEEDS = {getattr(termios, f"B{b}"): b for b in (*p.BAUDRATES, 4800, 230400, 460800)
-           if hasattr(termios, f"B{b}")}
 _MODEL = "ILD 1402: Standard"
 
 
@@ -247,7 +244,7 @@ class ILD1402Emulator(Emulator):
         parser = p.CommandParser()
         self._power_up()
         while not self.stopping.is_set():
-            now = time.monotonic()
+            now = timebase.monotonic()
             if self._boot_until is not None and now >= self._boot_until:
                 self._finish_boot()
             run = self.run
@@ -259,7 +256,7 @@ class ILD1402Emulator(Emulator):
                 wake = min(wake, self._next_burst)
             if self._boot_until is not None:
                 wake = min(wake, self._boot_until)
-            data = link.read(4096, max(0.0, wake - time.monotonic()))
+            data = link.read(4096, max(0.0, wake - timebase.monotonic()))
             if not data:
                 continue
             if self._boot_until is not None or not self._line_ok():
@@ -277,12 +274,12 @@ class ILD1402Emulator(Emulator):
         self.laser_on = True
         self.dat_out = True
         self.run = None
-        self._boot_until = time.monotonic() + self.options.boot_ms / 1000.0
+        self._boot_until = timebase.monotonic() + self.options.boot_ms / 1000.0
 
     def _reboot(self) -> None:
         self.reboots += 1
         self.run = None
-        self._boot_until = time.monotonic() + self.options.boot_ms / 1000.0
+        self._boot_until = timebase.monotonic() + self.options.boot_ms / 1000.0
 
     def _finish_boot(self) -> None:
         self._boot_until = None
@@ -435,13 +432,7 @@ class ILD1402Emulator(Emulator):
 
     def _host_baud(self) -> int | None:
         """The host's line speed (the pseudo-terminal's), or None on a socket."""
-        link = self.link
-        if link is None or link.sock is not None:
-            return None
-        try:
-            return _SPEEDS.get(termios.tcgetattr(link.fd)[5], -1)
-        except (termios.error, OSError):
-            return None
+        return None if self.link is None else self.link.host_baudrate()
 
     def _line_ok(self) -> bool:
         host = self._host_baud()
@@ -480,7 +471,7 @@ class ILD1402Emulator(Emulator):
 
     def _start_run(self) -> None:
         o = self.options
-        t0_ns = time.monotonic_ns()
+        t0_ns = timebase.now_ns()
         clock = self.scene.clock
         speed = self._speed()
         scene_t0 = (t0_ns - clock.t0_monotonic_ns) / 1e9 * speed
@@ -489,7 +480,7 @@ class ILD1402Emulator(Emulator):
         self.run = self.last_run = _Run(t0_ns / 1e9, scene_t0, self.rate_hz, divisor, grid)
         self._grid_cache.clear()
         self._history = np.full(self.av_number - 1, np.nan)
-        self._next_burst = time.monotonic() + self._burst_gap()
+        self._next_burst = timebase.monotonic() + self._burst_gap()
         if hasattr(self.scene, "register_clock"):
             from devices.sim.clocks import Delivery, DeviceClock
 

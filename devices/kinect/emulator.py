@@ -48,7 +48,9 @@ What the emulated camera does
   mid-exposure, depth ``depth_delay_off_color_usec`` after colour, a subordinate
   ``subordinate_delay_off_master_usec`` after its (virtual) master. A capture is delivered
   ``latency_ms`` after the colour exposure's middle, or when rendering is done if later; its
-  host timestamps are ``time.perf_counter_ns()`` then, as pyk4a's ``*_system_timestamp_nsec``.
+  host timestamps are ``time.perf_counter_ns()`` then (:func:`devices.timebase.perf_counter_ns`),
+  as pyk4a's ``*_system_timestamp_nsec``. Rendering runs on a worker thread between the
+  frame's readiness and its delivery.
 - **Delivery.** Captures wait in a queue of ``capture_queue`` (default 4); when the reader is
   slower, the oldest is dropped, as the SDK does. A frame that rendering reaches late is
   delivered late (its host timestamp says so); one it would reach more than four frame
@@ -61,8 +63,9 @@ What the emulated camera does
   subordinate mode needs ``sync_in`` and master mode ``sync_out``.
 
 The scene comes from the session (``sim``); without one the emulator makes its own
-``Scene(seed=seed)``. Rendering runs on a thread named ``emulator-azure-kinect-<device>``
-(open3d casts on that thread alone: the least CPU per ray). It costs about 20 to 30 ms of CPU
+``Scene(seed=seed)``. Frames are timed on a thread named ``emulator-azure-kinect-<device>``
+and rendered on one worker thread, ``render-<device>`` (open3d casts on that thread alone:
+the least CPU per ray). It costs about 20 to 30 ms of CPU
 per capture (depth, colour and MJPEG; ``benchmarks/bench_camera.py``), so 30 fps takes most
 of a core; ``fps: 15`` halves it. Starting the first camera of a process takes a second or
 two (open3d, and the per-camera rays and background, which later emulators reuse).
@@ -70,11 +73,11 @@ two (open3d, and the per-camera rays and background, which later emulators reuse
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import logging
 import math
 import threading
-import time
 from collections import deque
 from collections.abc import Mapping
 from enum import IntEnum
@@ -84,6 +87,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from devices import timebase
 from devices.errors import TransportURLError
 from devices.sim.clocks import DeviceClock, device_seed
 from devices.sim.render import LABELS, CameraModel, Renderer, RenderResult
@@ -517,8 +521,9 @@ class _Run:
         self.depth_mode = _mode_name(config.depth_mode)
         self.color_res = _mode_name(config.color_resolution, "RES_")
         self.queue: deque[EmulatedCapture] = deque(maxlen=emu.options.capture_queue)
-        self.cond = threading.Condition()
-        self.stopping = threading.Event()
+        self.lock = threading.Lock()
+        self.ready = timebase.Signal(f"captures of {emu.device}")
+        self.stopping = timebase.Flag(f"{emu.device} cameras stopping")
         self.dropped_by_queue = 0
         self.skipped = 0
         self.delivered = 0
@@ -531,24 +536,20 @@ class _Run:
         sc.register_clock(emu.device, self.clock, None, fps=float(self.fps),
                           latency_ms=emu.options.latency_ms, clock_resets_at_start=True,
                           emulator="azure-kinect")
-        self.thread = threading.Thread(target=self._loop, daemon=True,
-                                       name=f"emulator-azure-kinect-{emu.device}")
+        self.thread: threading.Thread | None = None
 
     def start(self) -> None:
-        self.thread.start()
+        self.thread = timebase.start_thread(self._loop, f"emulator-azure-kinect-{self.emu.device}")
 
     def stop(self) -> None:
         self.stopping.set()
-        with self.cond:
-            self.cond.notify_all()
-        if self.thread is not threading.current_thread():
-            self.thread.join(timeout=5)
+        if self.thread is not None and self.thread is not threading.current_thread():
+            timebase.join(self.thread, 5)
 
     def get(self, timeout_s: float | None) -> EmulatedCapture | None:
-        with self.cond:
-            if not self.queue:
-                self.cond.wait_for(lambda: bool(self.queue) or self.stopping.is_set(),
-                                   timeout=timeout_s)
+        if not self.queue:
+            self.ready.wait_for(lambda: bool(self.queue) or self.stopping.is_set(), timeout_s)
+        with self.lock:
             return self.queue.popleft() if self.queue else None
 
     # -- frame loop ------------------------------------------------------------------------
@@ -556,7 +557,7 @@ class _Run:
     def _sleep_until_scene(self, t_s: float) -> bool:
         """Sleep until scene time ``t_s``; False when stopping."""
         clock = self.emu.scene.clock
-        left = (clock.to_monotonic_ns(t_s) - time.monotonic_ns()) / 1e9
+        left = (clock.to_monotonic_ns(t_s) - timebase.now_ns()) / 1e9
         if left > 0:
             return not self.stopping.wait(left)
         return not self.stopping.is_set()
@@ -596,19 +597,24 @@ class _Run:
             if emu.stalled(t_color) or (opt.drop_prob and rng.random() < opt.drop_prob):
                 k += 1
                 continue
-            cap = emu.render_capture(cfg, k, ts_us, ts_us + depth_delay, t_color, t_depth)
+            # render on the emulator's worker while the clock moves on to the delivery time
+            # (the scene before now is final); delivery waits for the render when it is late
+            job = emu.render_pool.submit(emu.render_capture, cfg, k, ts_us, ts_us + depth_delay,
+                                         t_color, t_depth)
             if not self._sleep_until_scene(t_color + opt.latency_ms / 1000.0):
+                job.cancel()
                 return
-            host_ns = time.perf_counter_ns()
+            cap = job.result()
+            host_ns = timebase.perf_counter_ns()
             cap.color_system_timestamp_nsec = host_ns if cap.color is not None else 0
             cap.depth_system_timestamp_nsec = host_ns if cap.depth is not None else 0
             cap.ir_system_timestamp_nsec = host_ns if cap.has_ir else 0
-            with self.cond:
+            with self.lock:
                 if len(self.queue) == self.queue.maxlen:
                     self.dropped_by_queue += 1
                 self.queue.append(cap)
                 self.delivered += 1
-                self.cond.notify_all()
+            self.ready.notify()
             k += 1
 
 
@@ -658,6 +664,17 @@ class KinectEmulator:
         self._static: dict[CameraModel, tuple[np.ndarray, np.ndarray]] = {}
         self.open_ids: set[int] = set()
         self.last_run: _Run | None = None
+        self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+
+    @property
+    def render_pool(self) -> concurrent.futures.ThreadPoolExecutor:
+        """The worker that renders captures (one: the renderer is not shared by threads;
+        open3d and OpenCV release the GIL, so it runs beside the rest of the process)."""
+        with self._lock:
+            if self._pool is None:
+                self._pool = concurrent.futures.ThreadPoolExecutor(
+                    1, thread_name_prefix=f"render-{self.device}")
+            return self._pool
 
     @classmethod
     def parse_options(cls, options: Mapping[str, Any]) -> KinectEmulatorOptions:

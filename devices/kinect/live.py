@@ -83,13 +83,13 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
-import time
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field
 
+from devices import timebase
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
 from devices.errors import (
     DeviceDisconnectedError,
@@ -479,7 +479,7 @@ class AzureKinect(Device):
             st.first_us = None
             st.base = st.next
         self._calib_due = True
-        self._last_capture_ns = time.monotonic_ns()
+        self._last_capture_ns = timebase.now_ns()
 
     def _stop(self) -> None:
         k4a, cam = self._k4a, self._cam
@@ -513,9 +513,9 @@ class AzureKinect(Device):
         self._stop()
         self._start()
         self._state = "started"
-        deadline = time.monotonic() + self.settings.stall_timeout_s
-        while time.monotonic() < deadline:
-            got = self._read_capture(min(0.2, max(0.0, deadline - time.monotonic())))
+        deadline = timebase.monotonic() + self.settings.stall_timeout_s
+        while timebase.monotonic() < deadline:
+            got = self._read_capture(min(0.2, max(0.0, deadline - timebase.monotonic())))
             if got:
                 self._pending.extend(got)
                 return
@@ -529,7 +529,7 @@ class AzureKinect(Device):
         got = self._read_capture(timeout_s)
         if got:
             return got
-        silent_s = (time.monotonic_ns() - self._last_capture_ns) / 1e9
+        silent_s = (timebase.now_ns() - self._last_capture_ns) / 1e9
         if silent_s > self.settings.stall_timeout_s:
             raise DeviceDisconnectedError(
                 self.name, f"no capture from the camera for {silent_s:.1f} s (it stopped "
@@ -548,7 +548,7 @@ class AzureKinect(Device):
             raise DeviceDisconnectedError(
                 self.name, f"the camera stopped delivering: {err}", setting="url",
                 fix="Check the USB 3 cable and power; touchrig restarts the cameras") from err
-        self._last_capture_ns = time.monotonic_ns()
+        self._last_capture_ns = timebase.now_ns()
         return self._samples(cap)
 
     def _samples(self, cap: Any) -> list[Sample]:
@@ -604,8 +604,8 @@ class AzureKinect(Device):
         return seq
 
     def _host_ns(self, system_ns: int) -> int:
-        """The SDK's host timestamp on ``time.monotonic_ns()``, or the arrival time."""
-        now = time.monotonic_ns()
+        """The SDK's host timestamp on ``timebase.now_ns()``, or the arrival time."""
+        now = timebase.now_ns()
         if system_ns > 0 and self._host_clock_ok:
             host = system_ns + self._perf_offset_ns
             if now - 5_000_000_000 < host <= now + 1_000_000:
@@ -628,9 +628,9 @@ def _depth_size(mode: str) -> tuple[int, int]:
 
 
 def _perf_to_monotonic_ns() -> int:
-    """Offset (ns) from ``time.perf_counter_ns()`` to ``time.monotonic_ns()`` (0 on Linux,
+    """Offset (ns) from ``timebase.perf_counter_ns()`` to ``timebase.now_ns()`` (0 on Linux,
     where both read CLOCK_MONOTONIC)."""
-    a = time.monotonic_ns()
-    p = time.perf_counter_ns()
-    b = time.monotonic_ns()
+    a = timebase.now_ns()
+    p = timebase.perf_counter_ns()
+    b = timebase.now_ns()
     return (a + b) // 2 - p

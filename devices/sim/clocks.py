@@ -9,11 +9,12 @@ occasional drops. All of it is seeded.
 
 from __future__ import annotations
 
-import time
 import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from devices import timebase
 
 __all__ = ["Delivery", "DeviceClock", "SceneClock", "device_seed"]
 
@@ -36,11 +37,11 @@ class SceneClock:
     """
 
     speed: float = 1.0
-    t0_monotonic_ns: int = field(default_factory=time.monotonic_ns)
+    t0_monotonic_ns: int = field(default_factory=timebase.now_ns)
 
     def now(self) -> float:
         """Scene time now, s."""
-        return (time.monotonic_ns() - self.t0_monotonic_ns) / 1e9 * self.speed
+        return (timebase.now_ns() - self.t0_monotonic_ns) / 1e9 * self.speed
 
     def to_monotonic_ns(self, t_s: float) -> int:
         """Host monotonic ns at scene time ``t_s``."""
@@ -48,9 +49,9 @@ class SceneClock:
 
     def sleep_until(self, t_s: float) -> None:
         """Sleep until scene time ``t_s``."""
-        left = (self.to_monotonic_ns(t_s) - time.monotonic_ns()) / 1e9
+        left = (self.to_monotonic_ns(t_s) - timebase.now_ns()) / 1e9
         if left > 0:
-            time.sleep(left)
+            timebase.sleep(left)
 
 
 @dataclass(frozen=True)

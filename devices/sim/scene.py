@@ -1,9 +1,10 @@
 """The virtual touch scene: one physical truth for every emulator.
 
 A :class:`Scene` holds the forearm, the toucher's hand and the gesture timeline, on one true
-time base (:class:`~devices.sim.clocks.SceneClock`). The session tells it when a trial starts
-and stops (:meth:`Scene.begin_trial`, :meth:`Scene.end_trial`); the virtual toucher performs
-that trial's gesture. Emulators ask it what their instrument would sense at scene time ``t``.
+time base (:class:`~devices.sim.clocks.SceneClock`). It is a
+:class:`~devices.cues.TrialListener`: the session tells it when a trial starts and stops
+(:meth:`Scene.begin_trial`, :meth:`Scene.end_trial`); the virtual toucher performs that
+trial's gesture. Emulators ask it what their instrument would sense at scene time ``t``.
 
 Scene API for emulators (all positions in mm, arm frame unless named otherwise):
 
@@ -26,11 +27,11 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from devices.cues import TrialSpec
 from devices.sim.clocks import Delivery, DeviceClock, SceneClock, device_seed
 from devices.sim.contact import ContactState, measure_contact
 from devices.sim.geometry import Arm, Placement
@@ -42,18 +43,6 @@ log = logging.getLogger(__name__)
 __all__ = ["Scene", "TrialSpec"]
 
 _RETURN_S = 0.4
-
-
-@dataclass(frozen=True)
-class TrialSpec:
-    """What the virtual toucher is asked to do in one trial."""
-
-    index: int
-    gesture: str
-    level: str | None = None
-    direction: str | None = None
-    duration_s: float = 3.0
-    params: Mapping[str, Any] | None = None
 
 
 class _Return:
@@ -143,6 +132,11 @@ class Scene:
             direction=spec.direction, params=spec.params, toucher=self.toucher,
             seed=device_seed(self.seed, f"trial-{spec.index}"), placer=self._placer)
 
+    @property
+    def speed(self) -> float:
+        """Scene seconds per second of the time base (the session scales trials by it)."""
+        return float(self.clock.speed)
+
     def prepare(self, specs: Iterable[TrialSpec]) -> None:
         """Script the trials ahead, on a background thread (a trial waits for its script)."""
         todo = list(specs)
@@ -163,6 +157,7 @@ class Scene:
                     self._pending.discard(spec.index)
                     self._ready.notify_all()
 
+        # computes only (never waits on the time base): it takes no part in a virtual clock
         self._prepare_thread = threading.Thread(target=work, name="scene-prepare",
                                                 daemon=True)
         self._prepare_thread.start()

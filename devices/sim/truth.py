@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import json
 import logging
-import time
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
 from pydantic import Field
 
+from devices import timebase
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
 from devices.errors import DeviceInitError
 from devices.schemas import json_schema
@@ -138,7 +138,7 @@ class Truth(Device):
         due = min(self._next.values())
         if due > now:
             wait = min(timeout_s, (due - now) / sim.clock.speed)
-            time.sleep(max(0.0, wait))
+            timebase.sleep(max(0.0, wait))
             return ()
         out: list[Sample] = []
         while self._next["hand"] <= now:

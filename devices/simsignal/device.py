@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
 from pydantic import Field
 
+from devices import timebase
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
 from devices.errors import DeviceIOError, DeviceProtocolError, DeviceTimeoutError
 from devices.schemas import json_schema, raw_image
@@ -81,14 +81,14 @@ class SimSignal(Device):
 
     def _command(self, text: str) -> str:
         self.transport.write(p.encode(p.Kind.COMMAND, text.encode()))
-        deadline = time.monotonic() + self.settings.reply_timeout_s
-        while time.monotonic() < deadline:
+        deadline = timebase.monotonic() + self.settings.reply_timeout_s
+        while timebase.monotonic() < deadline:
             frames = self._parser.feed(self.transport.read(65536, 0.05))
             for i, frame in enumerate(frames):
                 if frame.kind == p.Kind.ACK:
                     # data that came right after the answer (START) belongs to this run
                     self._early = [f for f in frames[i + 1:] if f.kind == p.Kind.DATA]
-                    self._early_host_ns = time.monotonic_ns()
+                    self._early_host_ns = timebase.now_ns()
                     return frame.payload.decode("ascii", "replace")
                 if frame.kind == p.Kind.ERR:
                     raise DeviceProtocolError(
@@ -125,7 +125,7 @@ class SimSignal(Device):
             self._early = []
         else:
             data = self.transport.read(1 << 20, timeout_s)
-            host_ns = time.monotonic_ns()
+            host_ns = timebase.now_ns()
             if not data:
                 return ()
             frames = self._parser.feed(data)

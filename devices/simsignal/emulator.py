@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from typing import ClassVar
 
 import numpy as np
 from pydantic import Field
 
+from devices import timebase
 from devices.emulator import Emulator, EmulatorOptions
 from devices.simsignal import protocol as p
 
@@ -134,7 +134,7 @@ class SimSignalEmulator(Emulator):
         drift = o.drift_ppm * 1e-6
         base_image = (np.add.outer(np.arange(h), np.arange(w)) % 4096).astype("<u2")
         freqs = np.arange(1, channels + 1, dtype=np.float64)
-        t0 = time.monotonic()
+        t0 = timebase.monotonic()
         self.true_clock = (t0, drift, o.offset_s)
         if hasattr(self.sim, "register_clock"):
             from devices.sim.clocks import Delivery, DeviceClock
@@ -148,7 +148,7 @@ class SimSignalEmulator(Emulator):
         k_sig = k_frame = 0
         burst = o.burst_ms / 1000.0
         while self.streaming and not self.stopping.is_set():
-            now = time.monotonic()
+            now = timebase.monotonic()
             if o.fault_after_s and now - t0 >= o.fault_after_s:
                 self._reply(p.Kind.ERR, "FAULT sensor overheated")
                 self.streaming = False

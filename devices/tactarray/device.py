@@ -39,7 +39,6 @@ import json
 import logging
 import select
 import socket
-import time
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, Literal
@@ -48,6 +47,7 @@ from urllib.parse import parse_qs, urlsplit
 import numpy as np
 from pydantic import Field
 
+from devices import timebase
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
 from devices.errors import (
     DeviceDisconnectedError,
@@ -299,11 +299,11 @@ class TactArray(Device):
         self._parser.pop_defects()
         self._reset_sequence()
         garbage0 = self._parser.garbage_bytes
-        deadline = time.monotonic() + self.settings.first_frame_timeout_s
-        while time.monotonic() < deadline:
+        deadline = timebase.monotonic() + self.settings.first_frame_timeout_s
+        while timebase.monotonic() < deadline:
             frames = self._parser.feed(self.transport.read(1 << 20, 0.05))
             if frames:
-                self._early, self._early_host_ns = frames, time.monotonic_ns()
+                self._early, self._early_host_ns = frames, timebase.now_ns()
                 # bytes skipped to find the first whole frame are a resynchronisation
                 self._stats["resync_bytes"] += self._parser.garbage_bytes - garbage0
                 self._parser.garbage_bytes = garbage0
@@ -325,7 +325,7 @@ class TactArray(Device):
             self._early = []
         else:
             data = self.transport.read(1 << 20, timeout_s)
-            host_ns = time.monotonic_ns()
+            host_ns = timebase.now_ns()
             if not data:
                 return ()
             g0, c0 = self._parser.garbage_bytes, self._parser.crc_errors
@@ -437,7 +437,7 @@ class TactArray(Device):
     def pop_events(self) -> list[dict[str, Any]]:
         """Defect reports due (``mat_defect`` events): the first of each kind at once, then
         at most one per ``defect_report_interval_s`` with the count since the last one."""
-        now = time.monotonic()
+        now = timebase.monotonic()
         out, self._events = self._events, []
         for kind, n in list(self._unreported.items()):
             if not n:

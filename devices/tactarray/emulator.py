@@ -37,7 +37,6 @@ import argparse
 import logging
 import socket
 import threading
-import time
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -47,6 +46,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from pydantic import Field
 
+from devices import timebase
 from devices.emulator import Emulator, EmulatorLink, EmulatorOptions, LinkClosedError
 from devices.sim.clocks import Delivery, DeviceClock, device_seed
 from devices.tactarray import protocol as p
@@ -568,7 +568,7 @@ def _serve_tcp(emu: TactArrayEmulator, host: str, port: int) -> None:
             finally:
                 emu.link.close()
                 emu.link = None
-            time.sleep(0.05)
+            timebase.sleep(0.05)
 
 
 if __name__ == "__main__":

@@ -40,12 +40,12 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import time
 from collections.abc import Sequence
 from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from devices import timebase
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
 from devices.errors import (
     DeviceError,
@@ -274,10 +274,10 @@ class TrakStar(Device):
             "settings.reply_timeout_s bounds the wait")
 
     def _read_exact(self, n: int, what: str, timeout_s: float | None = None) -> bytes:
-        deadline = time.monotonic() + (timeout_s or self.settings.reply_timeout_s)
+        deadline = timebase.monotonic() + (timeout_s or self.settings.reply_timeout_s)
         buf = bytearray()
         while len(buf) < n:
-            left = deadline - time.monotonic()
+            left = deadline - timebase.monotonic()
             if left <= 0:
                 raise self._no_answer(what)
             buf += self.transport.read(n - len(buf), left)
@@ -290,9 +290,9 @@ class TrakStar(Device):
 
     def _drain(self, quiet_s: float = 0.05, max_s: float = 1.0) -> int:
         """Read and discard until the line is quiet for ``quiet_s``."""
-        end = time.monotonic() + max_s
+        end = timebase.monotonic() + max_s
         n = 0
-        while time.monotonic() < end:
+        while timebase.monotonic() < end:
             data = self.transport.read(65536, quiet_s)
             if not data:
                 break
@@ -335,7 +335,7 @@ class TrakStar(Device):
         self._drain()
         self.transport.write(bytes([p.RUN]))
         self.transport.write(p.change(p.Param.FBB_AUTO_CONFIG, b"\x01"))
-        time.sleep(s.autoconfig_wait_s)
+        timebase.sleep(s.autoconfig_wait_s)
         self.transport.flush_input()
         try:
             model_raw = self._examine(p.Param.MODEL_ID)
@@ -410,14 +410,14 @@ class TrakStar(Device):
         self._cycles = 0
         self._queue_transform()
         if s.backend == "atc3dg":
-            self._t_start = self._next_poll = time.monotonic()
+            self._t_start = self._next_poll = timebase.monotonic()
             return
         if s.mode == "stream":
             sensors = self._attached if self._group else s.sensors
             self._parser = p.RecordParser(self._fmt, s.scale_in, sensors)
             self.transport.write(p.stream() if self._group else p.stream(s.sensors[0]))
         else:
-            self._t_start = self._next_poll = time.monotonic()
+            self._t_start = self._next_poll = timebase.monotonic()
 
     def _stop(self) -> None:
         if self.settings.backend == "bird" and self.settings.mode == "stream":
@@ -433,7 +433,7 @@ class TrakStar(Device):
     def _queue_transform(self) -> None:
         t = self.settings.transmitter_to_arm
         self._queued.append(Sample(
-            "transform", self._transforms, 0, time.monotonic_ns(),
+            "transform", self._transforms, 0, timebase.now_ns(),
             {"parent": "arm", "child": "transmitter", "translation_mm": t.translation_mm,
              "rotation_xyzw": t.quaternion_xyzw()}, device_time_derived=True))
         self._transforms += 1
@@ -493,7 +493,7 @@ class TrakStar(Device):
         data = self.transport.read(65536, timeout_s)
         if not data:
             return []
-        host_ns = time.monotonic_ns()
+        host_ns = timebase.now_ns()
         assert self._parser is not None
         inverse = self.settings.quaternion == "transmitter_to_sensor"
         wanted = set(self.settings.sensors)
@@ -515,10 +515,10 @@ class TrakStar(Device):
 
     def _next_cycle(self, timeout_s: float) -> int | None:
         """Pace host-driven reads at the measurement rate: the cycle to read now, or None."""
-        now = time.monotonic()
+        now = timebase.monotonic()
         if now < self._next_poll:
-            time.sleep(min(timeout_s, self._next_poll - now))
-            now = time.monotonic()
+            timebase.sleep(min(timeout_s, self._next_poll - now))
+            now = timebase.monotonic()
             if now < self._next_poll:
                 return None
         period = 1.0 / self._rate_hz
@@ -563,14 +563,14 @@ class TrakStar(Device):
         """The record answering POINT, or None when it arrived broken (the line is then
         drained so that nothing of it is mistaken for the next answer)."""
         first = self._read_exact(1, f"POINT of sensor {sensor}")
-        host_ns = time.monotonic_ns()
+        host_ns = timebase.now_ns()
         got = parser.feed(first)
-        deadline = time.monotonic() + RECORD_GAP_S
-        while not got and parser.buffered and time.monotonic() < deadline:
+        deadline = timebase.monotonic() + RECORD_GAP_S
+        while not got and parser.buffered and timebase.monotonic() < deadline:
             data = self.transport.read(parser.frame_bytes - parser.buffered,
-                                       max(0.0, deadline - time.monotonic()))
+                                       max(0.0, deadline - timebase.monotonic()))
             if data:
-                host_ns = time.monotonic_ns()
+                host_ns = timebase.now_ns()
                 got = parser.feed(data)
         if got:
             return got[0], host_ns
@@ -604,7 +604,7 @@ class TrakStar(Device):
             records, warn = self.transport.read(synchronous=False)
         else:
             records, warn = self.transport.read(synchronous=True)
-        host_ns = time.monotonic_ns()
+        host_ns = timebase.now_ns()
         if not records:
             return []
         t_rec = records[0].time_s

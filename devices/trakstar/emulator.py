@@ -37,13 +37,10 @@ the pyusb device methods :class:`devices.transport.UsbTransport` calls (bulk OUT
 from __future__ import annotations
 
 import array
-import contextlib
 import errno
 import logging
 import math
-import termios
 import threading
-import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -53,6 +50,7 @@ import numpy as np
 from pydantic import Field
 from scipy.spatial.transform import Rotation
 
+from devices import timebase
 from devices.emulator import Emulator, EmulatorOptions
 from devices.trakstar import protocol as p
 
@@ -491,9 +489,6 @@ class TrakStarEmulator(Emulator):
         super().__init__(*args, **kwargs)
         self.scene = _scene_for(self.sim, self.options.seed)
         self.engine: BirdEngine | None = None
-        self._speed: int | None = None
-        with contextlib.suppress(AttributeError):
-            self._speed = getattr(termios, f"B{self.options.baudrate}")
 
     @classmethod
     def usb_stand_in(cls, options: Any = None, *, sim: Any = None,
@@ -502,15 +497,10 @@ class TrakStarEmulator(Emulator):
         transport offers it)."""
         return UsbStandIn(options, sim=sim, device=device or cls.plugin)
 
-    def _line_ok(self, fd: int) -> bool:
-        """Whether the host opened the pty at the unit's line speed."""
-        if self.options.link != "pty" or self._speed is None:
-            return True
-        try:
-            attrs = termios.tcgetattr(fd)
-        except (termios.error, OSError):
-            return True
-        return bool(attrs[4] == self._speed)
+    def _line_ok(self, link: Any) -> bool:
+        """Whether the host opened the line at the unit's line speed."""
+        baud = link.host_baudrate()
+        return baud is None or baud == self.options.baudrate
 
     def serve(self) -> None:
         link = self.link
@@ -518,12 +508,12 @@ class TrakStarEmulator(Emulator):
         engine = BirdEngine(self.options, self.scene, self.device)
         self.engine = engine
         while not self.stopping.is_set():
-            now = time.monotonic()
+            now = timebase.monotonic()
             wait = min(0.05, max(0.0, engine.next_event_s(now) - now))
             data = link.read(4096, wait)
-            now = time.monotonic()
+            now = timebase.monotonic()
             if data:
-                if self._line_ok(link.fd):
+                if self._line_ok(link):
                     engine.receive(data, now)
                 else:
                     engine.framing_errors(len(data))
@@ -605,7 +595,7 @@ class UsbStandIn:
             raise _usb_error(f"endpoint 0x{endpoint:02x} is not bulk OUT 0x02", errno.EPIPE)
         payload = bytes(data)
         with self._lock:
-            self.engine.receive(payload, time.monotonic())
+            self.engine.receive(payload, timebase.monotonic())
         return len(payload)
 
     def read(self, endpoint: int, size_or_buffer: Any, timeout: int | None = None) -> Any:
@@ -615,9 +605,9 @@ class UsbStandIn:
         if endpoint != self.EP_IN:
             raise _usb_error(f"endpoint 0x{endpoint:02x} is not bulk IN 0x86", errno.EPIPE)
         size = size_or_buffer if isinstance(size_or_buffer, int) else len(size_or_buffer)
-        deadline = time.monotonic() + (timeout if timeout is not None else 1000) / 1000.0
+        deadline = timebase.monotonic() + (timeout if timeout is not None else 1000) / 1000.0
         while True:
-            now = time.monotonic()
+            now = timebase.monotonic()
             with self._lock:
                 self._inbox += self.engine.pump(now)
                 if self._inbox:
@@ -629,7 +619,7 @@ class UsbStandIn:
                 import usb.core
 
                 raise usb.core.USBTimeoutError("Operation timed out", errno=errno.ETIMEDOUT)
-            time.sleep(max(0.0005, min(deadline, wake) - now))
+            timebase.sleep(max(0.0005, min(deadline, wake) - now))
             self._check()
 
     # the cable
