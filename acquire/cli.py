@@ -1,8 +1,10 @@
 """The ``touchrig`` command line.
 
-Commands: ``devices``, ``check``, ``record``, ``info``, ``recover``, ``demo``. Exit codes: 0
-success; 1 the session was recorded but a device failed; 2 bad input (invalid rig, unwritable
-folder, unknown file); 3 the session file could not be written (disk full); 130 interrupted.
+Commands: ``devices``, ``check``, ``record``, ``simulate``, ``info``, ``recover``, ``demo``.
+Exit codes: 0 success; 1 the session was recorded but a device failed; 2 bad input (invalid
+rig, unwritable folder, unknown file, a rig that cannot be simulated); 3 the session file
+could not be written (disk full); 4 a simulation stalled (its file is finalized up to the
+stall); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from acquire import __version__
+from devices.sessionfile import MD_TOUCHRIG, TIME_BASE_REAL, TIME_BASE_VIRTUAL
 
 log = logging.getLogger("touchrig")
 
@@ -217,6 +220,63 @@ def record(rig_path: str | Path, *, out: str | None, duration_s: float | None, a
     return result.exit_code, result.path
 
 
+def simulate(rig_path: str | Path, *, out: str | None, duration_s: float | None,
+             seed: int | None = None, start: str | None = None) -> tuple[int, Path | None]:
+    """Record a simulated rig on virtual time; returns (exit code, session path)."""
+    from acquire.config import RigError, load_rig
+    from acquire.session import SessionError
+    from acquire.simulation import simulate as run_simulation
+
+    try:
+        rig = load_rig(rig_path)
+    except RigError as err:
+        for issue in err.issues:
+            print(str(issue), file=sys.stderr)
+        _err(f"{rig_path} is invalid; nothing was started (run `touchrig check {rig_path}`)")
+        return 2, None
+    start_utc = None
+    if start is not None:
+        try:
+            start_utc = dt.datetime.fromisoformat(start)
+        except ValueError:
+            _err(f"--start {start!r} is not an ISO 8601 time (2026-01-31T09:00:00Z)")
+            return 2, None
+        if start_utc.tzinfo is None:
+            start_utc = start_utc.replace(tzinfo=dt.UTC)
+    print(f"simulating {rig.config.name} on virtual time", file=sys.stderr, flush=True)
+    try:
+        run = run_simulation(rig, out_dir=out, duration_s=duration_s, seed=seed,
+                             start_utc=start_utc)
+    except SessionError as err:
+        _err(str(err))
+        if err.path is not None and err.path.exists():
+            _err(f"what was recorded is in {err.path}")
+            print(err.path)
+        return err.exit_code, err.path
+    result = run.result
+    from acquire.live import status_lines
+
+    for line in status_lines(run.virtual_s, result.statuses):
+        print(line, file=sys.stderr)
+    print(f"stopped: {result.stopped_by}", file=sys.stderr)
+    print(f"simulated {run.virtual_s:.3f} s in {run.wall_s:.3f} s of wall time "
+          f"(wall-clock-to-virtual ratio {run.ratio:.2f})", file=sys.stderr)
+    for failure in result.failures:
+        _err(f"device failure: {failure}")
+    code = result.exit_code
+    if run.error is not None:
+        _err(f"the simulation stalled: {run.error}")
+        code = 4
+    print(result.path, flush=True)
+    return code, result.path
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    code, _ = simulate(args.rig, out=args.out, duration_s=args.duration, seed=args.seed,
+                       start=args.start)
+    return code
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     code, _ = record(args.rig, out=args.out, duration_s=args.duration, auto=args.auto)
     return code
@@ -249,6 +309,11 @@ def print_info(path: str | Path, as_json: bool) -> int:
         return 0
     state = "finalized" if s.finalized else "NOT FINALIZED"
     print(f"session  {p}  ({state}; written by {s.library or 'unknown'})")
+    time_base = s.metadata.get(MD_TOUCHRIG, {}).get("time_base")
+    if time_base in (TIME_BASE_REAL, TIME_BASE_VIRTUAL):
+        print(f"time base {time_base}" + ("  (simulated: recorded on virtual time by "
+                                          "`touchrig simulate`)"
+                                          if time_base == TIME_BASE_VIRTUAL else ""))
     if not s.finalized:
         print(f"  reading stopped near byte {s.truncated_at}: {s.error or 'no footer'}; "
               f"everything before it is shown. `touchrig recover {p}` writes a finalized copy.")
@@ -353,7 +418,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if not rig.is_file():
         _err(f"the demo rig {rig} is missing; run the demo from a touchrig checkout")
         return 2
-    code, path = record(rig, out=args.out, duration_s=args.duration, auto=True)
+    code, path = simulate(rig, out=args.out, duration_s=args.duration)
     if path is None or not path.exists():
         return code or 1
     print_info(path, as_json=False)
@@ -397,6 +462,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--auto", action="store_true",
                    help="run trials timed and unattended (simulated rigs, tests)")
     p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("simulate", help="record a simulated rig on virtual time: every "
+                       "frame and sample, the same on any machine")
+    p.add_argument("rig", help="rig YAML file (every device sim:// or truth)")
+    p.add_argument("--out", help="output folder (overrides session.output)")
+    p.add_argument("--duration", type=float, help="stop after this many virtual seconds")
+    p.add_argument("--seed", type=int, help="the scene's seed (overrides scene.seed)")
+    p.add_argument("--start", help="UTC of the virtual session's start, ISO 8601 "
+                   "(default: now); the same rig, seed and start give the same messages")
+    p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("info", help="summarise a session file")
     p.add_argument("session", help="session .mcap file")

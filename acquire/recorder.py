@@ -208,7 +208,8 @@ def resolve_output(rig: LoadedRig, out_dir: str | Path | None = None,
     if not os.access(folder, os.W_OK | os.X_OK):
         raise SessionError(f"the session folder {folder} is not writable. Choose another with "
                            "--out or session.output in the rig", exit_code=2)
-    now = now or dt.datetime.now()
+    # local time of the time base's UTC (a simulation's virtual start names its file)
+    now = now or dt.datetime.fromtimestamp(timebase.utc_ns() / 1e9)
     safe_rig = "".join(c if c.isalnum() or c in "-_." else "-" for c in rig.config.name)
     for n in range(1, 100_000):
         name = cfg.filename.format(date=now.strftime("%Y-%m-%d"), time=now.strftime("%H%M%S"),

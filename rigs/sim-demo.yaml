@@ -1,11 +1,17 @@
-# The demo: a short simulated validation session, one trial of each kind of gesture.
-#   touchrig demo            (records this rig unattended and describes the session)
+# The demo: the paper's system on the virtual scene, one short trial of each kind of gesture.
+#   touchrig demo            (records this rig with `touchrig simulate` and describes it)
+#   touchrig simulate rigs/sim-demo.yaml
 name: sim-demo
-description: Short simulated validation session (one trial per gesture of Tables 2 to 4)
+description: Short simulated validation session, the paper's camera, EM tracker, laser and pressure mat (one trial per gesture of Tables 2 to 4)
 session:
   output: sessions
 scene: {seed: 1}
 devices:
+  - name: kinect
+    plugin: azure-kinect
+    # the emulator ray casts the scene with the fixture camera's real calibration
+    url: sim://azure-kinect?seed=1
+    settings: {color_resolution: 720P, depth_mode: NFOV_UNBINNED, fps: 30}
   - name: truth
     plugin: truth
   - name: em
@@ -17,10 +23,10 @@ devices:
     # the beam over the middle of the forearm; the sensor 140 mm above the arm top
     url: sim://ild1402?seed=1
     settings: {rate_hz: 1500}
-  - name: sig
-    plugin: sim-signal
-    url: sim://sim-signal?seed=1&drift_ppm=40&drop_prob=0.001
-    settings: {rate_hz: 1500, channels: 3}
+  - name: mat
+    plugin: tactarray
+    url: sim://tactarray?seed=1
+    settings: {rate_hz: 29.3, contact_threshold_kpa: 0.5}
 protocol:
   order: sequential
   blocks:
