@@ -24,6 +24,7 @@ from typing import Any
 from acquire.config import LoadedRig
 from acquire.recorder import SessionError, SessionResult
 from devices import timebase
+from devices.base import Device
 from devices.registry import get_plugin
 from devices.timebase import SimulationStalledError, VirtualTime
 
@@ -93,7 +94,7 @@ def unsimulated_devices(rig: LoadedRig) -> list[str]:
 def simulate(rig: LoadedRig, *, out_dir: str | Path | None = None,
              duration_s: float | None = None, seed: int | None = None,
              start_utc: dt.datetime | None = None, watchdog_s: float = 120.0,
-             path: Path | None = None) -> SimulationRun:
+             path: Path | None = None, devices: list[Device] | None = None) -> SimulationRun:
     """Record a simulated rig on virtual time (see :mod:`devices.timebase`).
 
     Every device must be served by the scene (``sim://`` or ``truth``). Trials run unattended
@@ -114,6 +115,8 @@ def simulate(rig: LoadedRig, *, out_dir: str | Path | None = None,
         same start gives the same messages.
     watchdog_s
         Wall seconds a participant may run without waiting before the simulation fails.
+    devices
+        Pre-built devices (tests), built on the virtual clock by the session when None.
 
     Raises
     ------
@@ -142,7 +145,8 @@ def simulate(rig: LoadedRig, *, out_dir: str | Path | None = None,
                         on_failure=failed)
     wall0 = time.monotonic()
     with timebase.use(clock, participant="trial runner"):
-        s = Session(rig, out_dir=out_dir, duration_s=duration_s, auto=True, path=path)
+        s = Session(rig, out_dir=out_dir, duration_s=duration_s, auto=True, path=path,
+                    devices=devices)
         session.append(s)
         t0 = timebase.now_ns()
         result = s.run()

@@ -26,7 +26,7 @@ from acquire.config import parse_rig
 from acquire.session import Session
 from devices.registry import get_plugin
 
-URL = "sim://sim-signal?seed=1&drop_prob=0&burst_ms=4&link={link}"
+URL = "sim://sim-signal?seed=1&drop_prob=0&burst_max_ms=4&link={link}"
 SETTINGS = {"rate_hz": 1500, "channels": 3, "frame_rate_hz": 30, "frame_width": 724,
             "frame_height": 724}  # 724 x 724 x 2 B = 1.05 MB a frame
 

@@ -10,6 +10,16 @@ the driver reads it through the same parser.
 
 Emulators read the time, sleep and wait through :mod:`devices.timebase` only.
 
+Physics and faults are URL options with one vocabulary across emulators: ``seed``;
+``drift_ppm`` and ``offset_s`` (the instrument's clock); ``latency_ms``; ``burst_min_ms`` /
+``burst_max_ms`` (USB-serial-like bursts, spaced uniformly between the two); ``drop_prob`` (a
+whole sample, frame or record lost); ``drop_byte_prob`` / ``corrupt_byte_prob`` (bytes lost or
+replaced on the line); ``<fault>_prob`` for an instrument's own faults (``duplicate_prob``,
+``swap_prob``...); ``stall_after_s`` / ``fault_after_s`` for failures at a time.
+
+An emulator samples the session's :class:`~devices.sim.scene.Scene` (``sim``), or a private
+one of its own seed when it runs alone (:meth:`Emulator.own_scene`).
+
 Pseudo-terminal links are published under a stable symlink (``.../ttySIM0``), so that a test
 can pull the cable (:meth:`Emulator.unplug`) and plug it back (:meth:`Emulator.replug`) and
 the driver reconnects to the same path, as it would to ``/dev/ttyUSB0``.
@@ -30,13 +40,16 @@ import threading
 import time
 import tty
 from collections.abc import Mapping
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from devices import memlink, timebase
 from devices.errors import TransportURLError
 from devices.memlink import LinkClosedError
+
+if TYPE_CHECKING:
+    from devices.sim.scene import Scene
 
 log = logging.getLogger(__name__)
 
@@ -160,7 +173,7 @@ class Emulator(abc.ABC):
     Options: ClassVar[type[EmulatorOptions]] = EmulatorOptions
 
     def __init__(self, options: Mapping[str, Any] | EmulatorOptions | None = None, *,
-                 sim: Any = None, device: str = "") -> None:
+                 sim: Scene | None = None, device: str = "") -> None:
         if isinstance(options, EmulatorOptions):
             self.options = options
         else:
@@ -177,6 +190,15 @@ class Emulator(abc.ABC):
         self._plugged = timebase.Flag(f"{self.device} plugged")
         self._pipe_url: str | None = None
         self.driver_url = ""
+
+    def own_scene(self, **private: Any) -> Scene:
+        """The session's scene, or (running alone) a private one of this emulator's seed
+        (``private``: its geometry options, such as ``spacing_mm``)."""
+        if self.sim is not None:
+            return self.sim
+        from devices.sim.scene import Scene
+
+        return Scene(seed=self.options.seed, devices=[self.device], **private)
 
     @classmethod
     def parse_options(cls, options: Mapping[str, Any]) -> EmulatorOptions:

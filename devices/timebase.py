@@ -16,7 +16,8 @@ can run on either of two time bases:
   a run is deterministic. A simulation that cannot go on (every participant waits with no
   deadline) or a participant that does not yield for ``watchdog_s`` of wall time fails the
   clock with a :class:`SimulationStalledError` naming the participant; the clock then runs
-  on real time from that instant so that the session can still stop and close its file.
+  on real time from that instant so that the session can still stop and close its file
+  (a wait without a timeout raises the error then).
 
 The module depends on the standard library only.
 
@@ -306,6 +307,8 @@ class VirtualTime(TimeBase):
                     self._wake_waiters(part.exit)
                     if self._holder is part:
                         self._dispatch()
+                with part.exit._cond:  # joiners waiting on real time (a failed clock)
+                    part.exit._cond.notify_all()
 
         with self._lock:
             part.ticket = next(self._tickets)
@@ -366,6 +369,8 @@ class VirtualTime(TimeBase):
                     "does not take part in the simulation; start it with "
                     "devices.timebase.start_thread")
         # outside the clock: after it failed (real time from then on), or no participants
+        if self.error is not None and timeout_s is None:
+            raise self.error  # nothing will ever come: the simulation cannot go on
         with signal._cond:
             return signal._cond.wait_for(predicate, None if timeout_s is None
                                          else max(0.0, timeout_s))

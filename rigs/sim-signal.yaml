@@ -13,7 +13,7 @@ devices:
   - name: sig
     plugin: sim-signal
     # The emulator's physics are URL options: clock drift, start offset, loss, bursts.
-    url: sim://sim-signal?seed=1&drift_ppm=40&drop_prob=0.001&burst_ms=4
+    url: sim://sim-signal?seed=1&drift_ppm=40&drop_prob=0.001&burst_max_ms=4
     settings: {rate_hz: 1500, channels: 3, frame_rate_hz: 30, frame_width: 320, frame_height: 240}
 protocol:
   order: shuffled

@@ -1,4 +1,5 @@
-"""The main job: `touchrig demo` on the virtual scene, and its truth checked analytically."""
+"""The main job: `touchrig demo` (the paper's system, simulated on virtual time), and its truth
+checked analytically."""
 
 from __future__ import annotations
 
@@ -30,13 +31,20 @@ def test_demo_writes_a_session_and_describes_it(demo) -> None:
     p, path = demo
     assert path.is_file()
     assert "What the virtual toucher did" in p.stdout
+    assert "wall-clock-to-virtual ratio" in p.stderr
+    assert "time base virtual" in p.stdout
     s = scan(path)
     assert s.finalized
     topics = {x.topic: x for x in s.streams}
     for t in ("/truth/hand", "/truth/contact", "/truth/touch", "/truth/scene",
-              "/truth/clock/sig", "/sig/signal"):
+              "/truth/clock/kinect", "/kinect/color", "/kinect/depth", "/em/pose",
+              "/laser/distance", "/mat/pressure"):
         assert topics[t].count > 0, t
-    assert topics["/truth/contact"].dropped == 0 and topics["/truth/hand"].dropped == 0
+    for t in ("/truth/contact", "/truth/hand", "/kinect/color", "/kinect/depth", "/em/pose",
+              "/laser/distance", "/mat/pressure"):
+        assert topics[t].dropped == 0, t
+    # the camera at 30 fps through the whole session (it starts first)
+    assert topics["/kinect/color"].count >= 30 * (s.duration_s - 0.5)
 
 
 def test_demo_truth_passes_the_analytic_checks(demo) -> None:
@@ -58,11 +66,14 @@ def test_demo_truth_passes_the_analytic_checks(demo) -> None:
 
 
 def test_truth_clock_and_the_sessions_clock_model_agree(demo) -> None:
-    """The emulator's true drift (truth) against the session's online estimate."""
+    """The camera's true drift (truth) against the session's online estimate."""
     _, path = demo
-    truth = [m.message for m in read_messages(path, ["/truth/clock/sig"])]
-    assert truth[-1]["registered"] and truth[-1]["drift_ppm"] == pytest.approx(40.0)
-    est = [m.message for m in read_messages(path, ["/clock/sig"])
-           if m.message["stream"] == "signal"]
-    # the device clock runs 40 ppm fast, so host time per device time is 40 ppm short
-    assert est[-1]["skew_ppm"] == pytest.approx(-40.0, abs=20.0)
+    truth = [m.message for m in read_messages(path, ["/truth/clock/kinect"])]
+    drift_ppm = truth[-1]["drift_ppm"]
+    assert truth[-1]["registered"] and abs(drift_ppm) > 1.0
+    est = [m.message for m in read_messages(path, ["/clock/kinect"])
+           if m.message["stream"] == "color"]
+    # a device clock d ppm fast: host time per device time is 1 / (1 + d) - 1, about -d ppm
+    # (on virtual time the delivery latency is exactly constant: the fit is exact)
+    assert est[-1]["skew_ppm"] == pytest.approx((1 / (1 + drift_ppm * 1e-6) - 1) * 1e6,
+                                                abs=0.5)

@@ -100,7 +100,7 @@ def test_every_measurement_is_published_on_a_derived_time_base() -> None:
 
 
 def test_distances_match_the_scene_truth_while_the_hand_taps() -> None:
-    with _make("sim://ild1402?seed=2&boot_ms=0&burst_ms=4") as dev:
+    with _make("sim://ild1402?seed=2&boot_ms=0&burst_max_ms=4") as dev:
         em = _emulator(dev)
         dev.start()
         em.scene.begin_trial(TrialSpec(0, "tap", "high", duration_s=2.5))
@@ -315,7 +315,7 @@ def test_dropped_bytes_cost_one_value_each_and_show_as_gaps() -> None:
 
 
 def test_corrupted_bytes_never_crash_the_driver() -> None:
-    with _make("sim://ild1402?seed=13&boot_ms=0&corrupt_prob=0.02&drop_byte_prob=0.01") \
+    with _make("sim://ild1402?seed=13&boot_ms=0&corrupt_byte_prob=0.02&drop_byte_prob=0.01") \
             as dev:
         dev.start()
         samples = read_for(dev, 1.0)

@@ -52,7 +52,7 @@ def test_device_clock_drifts_as_configured() -> None:
 
     cls = get_plugin("sim-signal")
     model = ClockModel()
-    with cls("s", "sim://sim-signal?drift_ppm=500&burst_ms=0&drop_prob=0", {"rate_hz": 500}) \
+    with cls("s", "sim://sim-signal?drift_ppm=500&burst_max_ms=0&drop_prob=0", {"rate_hz": 500}) \
             as dev:
         dev.start()
         end = time.monotonic() + 2.0

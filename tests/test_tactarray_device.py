@@ -176,8 +176,8 @@ def test_every_bridge_defect_is_counted_exactly_and_reported() -> None:
         dev.start()
         emu = dev.transport.emulator
         read_for(dev, 0.2)
-        faults = {"p_skip": 0.04, "p_duplicate": 0.05, "p_swap": 0.05, "p_size": 0.03,
-                  "p_shape": 0.03, "p_garbage": 0.05}
+        faults = {"drop_prob": 0.04, "duplicate_prob": 0.05, "swap_prob": 0.05,
+                  "size_error_prob": 0.03, "shape_error_prob": 0.03, "garbage_prob": 0.05}
         for k, v in faults.items():
             setattr(emu.options, k, v)
         samples = read_for(dev, 2.5)
@@ -229,7 +229,7 @@ def test_counter_wrap_late_frames_and_restart_are_told_apart() -> None:
 # -- UDP and the reference sender ---------------------------------------------------------------
 
 def test_udp_bridge_frames_are_received_and_gaps_counted() -> None:
-    emu = TactArrayEmulator({"seed": 5, "p_skip": 0.05, "demo": False}, device="mat")
+    emu = TactArrayEmulator({"seed": 5, "drop_prob": 0.05, "demo": False}, device="mat")
     with TactArray("mat", "udp://127.0.0.1:0") as dev:
         port = dev.transport.local_port
         sender = threading.Thread(target=emu.send_udp, args=("127.0.0.1", port), daemon=True)

@@ -84,10 +84,12 @@ class ILD1402Options(EmulatorOptions):
     drift_ppm: float | None = Field(None, ge=-1000, le=1000)
     #: Standard deviation of the measurement noise, um (10: the static resolution).
     noise_um: float = Field(10.0, ge=0, le=10000)
-    #: USB-serial delivery: bursts spaced uniformly in 1 ms .. ``burst_ms``; 0: every ms.
-    burst_ms: float = Field(16.0, ge=0, le=100)
+    #: USB-serial delivery: bursts spaced uniformly in ``burst_min_ms`` .. ``burst_max_ms``
+    #: (``burst_max_ms=0``: every ms).
+    burst_min_ms: float = Field(1.0, ge=0, le=100)
+    burst_max_ms: float = Field(16.0, ge=0, le=100)
     #: Probability that a byte of measurement data is replaced by a random byte.
-    corrupt_prob: float = Field(0.0, ge=0, le=0.5)
+    corrupt_byte_prob: float = Field(0.0, ge=0, le=0.5)
     #: Probability that a byte of measurement data is lost.
     drop_byte_prob: float = Field(0.0, ge=0, le=0.5)
     #: Probability that a measurement is ``not evaluable`` (16376).
@@ -165,12 +167,7 @@ class ILD1402Emulator(Emulator):
         super().__init__(*args, **kwargs)
         o = self.options
         self.rng = np.random.default_rng(o.seed)
-        if hasattr(self.sim, "laser_distance") and hasattr(self.sim, "clock"):
-            self.scene: Any = self.sim
-        else:
-            from devices.sim.scene import Scene
-
-            self.scene = Scene(seed=o.seed, devices=[self.device])
+        self.scene = self.own_scene()
         arm = self.scene.arm
         y = arm.length_mm / 2 if o.y_mm is None else o.y_mm
         crest = float(arm.semi_axes(y)[1])
@@ -451,15 +448,15 @@ class ILD1402Emulator(Emulator):
         self.link.write(data, timeout_s=timeout_s)
 
     def _burst_gap(self) -> float:
-        hi = self.options.burst_ms
+        hi = self.options.burst_max_ms
         if hi <= 0:
             return 0.001
-        return float(self.rng.uniform(min(1.0, hi), hi)) / 1000.0
+        return float(self.rng.uniform(min(self.options.burst_min_ms, hi), hi)) / 1000.0
 
     # -- measuring --------------------------------------------------------------------------
 
     def _speed(self) -> float:
-        return float(getattr(self.scene.clock, "speed", 1.0))
+        return self.scene.speed
 
     def _update_stream(self) -> None:
         want = (self.protocol == "1402" and self.output_channel == p.OUTPUT_RS422
@@ -481,20 +478,19 @@ class ILD1402Emulator(Emulator):
         self._grid_cache.clear()
         self._history = np.full(self.av_number - 1, np.nan)
         self._next_burst = timebase.monotonic() + self._burst_gap()
-        if hasattr(self.scene, "register_clock"):
-            from devices.sim.clocks import Delivery, DeviceClock
+        from devices.sim.clocks import Delivery, DeviceClock
 
-            # device time = cycle / rate = (1 + drift) / speed * (t_scene - scene_t0)
-            scale = (1 + self.drift) / speed
-            lag_ms = (LAG_CYCLES + 1) / self.rate_hz * 1000.0
-            self.scene.register_clock(
-                self.device, DeviceClock(-scale * scene_t0, (scale - 1) * 1e6),
-                Delivery(latency_ms=lag_ms,
-                         burst_ms=(min(1.0, o.burst_ms), o.burst_ms) if o.burst_ms else
-                         (0.0, 0.0),
-                         drop_prob=1 - (1 - o.drop_byte_prob) ** 2, seed=o.seed),
-                time_base="sample index / measuring rate", measuring_rate_hz=self.rate_hz,
-                divisor=divisor)
+        # device time = cycle / rate = (1 + drift) / speed * (t_scene - scene_t0)
+        scale = (1 + self.drift) / speed
+        lag_ms = (LAG_CYCLES + 1) / self.rate_hz * 1000.0
+        self.scene.register_clock(
+            self.device, DeviceClock(-scale * scene_t0, (scale - 1) * 1e6),
+            Delivery(latency_ms=lag_ms,
+                     burst_ms=(min(o.burst_min_ms, o.burst_max_ms), o.burst_max_ms)
+                     if o.burst_max_ms else (0.0, 0.0),
+                     drop_prob=1 - (1 - o.drop_byte_prob) ** 2, seed=o.seed),
+            time_base="sample index / measuring rate", measuring_rate_hz=self.rate_hz,
+            divisor=divisor)
         log.debug("emulator ild1402: output at %d Hz / %d", self.rate_hz, divisor)
 
     def _emit(self, run: _Run, now: float) -> None:
@@ -552,7 +548,7 @@ class ILD1402Emulator(Emulator):
         if cached is not None:
             return cached
         t = run.scene_t0_s + self._speed() * (j * run.grid / run.rate_hz) / (1 + self.drift)
-        pose = self.scene.pose(t) if hasattr(self.scene, "pose") else None
+        pose = self.scene.pose(t)
         if pose is not None and _same_pose(pose, self._last_pose):
             d = self._last_distance
         else:
@@ -584,11 +580,11 @@ class ILD1402Emulator(Emulator):
     def _damage(self, data: bytes) -> bytes:
         """Corrupt and drop bytes on request."""
         o = self.options
-        if not (o.corrupt_prob or o.drop_byte_prob):
+        if not (o.corrupt_byte_prob or o.drop_byte_prob):
             return data
         arr = np.frombuffer(data, dtype=np.uint8).copy()
-        if o.corrupt_prob:
-            hit = self.rng.random(arr.size) < o.corrupt_prob
+        if o.corrupt_byte_prob:
+            hit = self.rng.random(arr.size) < o.corrupt_byte_prob
             arr[hit] = self.rng.integers(0, 256, int(hit.sum()), dtype=np.uint8)
             self.corrupted_bytes += int(hit.sum())
         if o.drop_byte_prob:

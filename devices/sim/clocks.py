@@ -130,5 +130,5 @@ class Delivery:
 
     def describe(self) -> dict[str, float]:
         """Parameters for the truth stream."""
-        return {"latency_ms": self.latency_ms, "burst_ms_low": self.burst_ms[0],
-                "burst_ms_high": self.burst_ms[1], "drop_prob": self.drop_prob}
+        return {"latency_ms": self.latency_ms, "burst_min_ms": self.burst_ms[0],
+                "burst_max_ms": self.burst_ms[1], "drop_prob": self.drop_prob}

@@ -29,6 +29,7 @@ from devices import timebase
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
 from devices.errors import DeviceInitError
 from devices.schemas import json_schema
+from devices.sim.scene import Scene
 
 log = logging.getLogger(__name__)
 
@@ -94,10 +95,12 @@ class Truth(Device):
         return specs
 
     def _sim_devices(self) -> list[str]:
-        return [d for d in getattr(self.sim, "devices", []) if d != self.name]
+        if not isinstance(self.sim, Scene):
+            return []
+        return [d for d in self.sim.devices if d != self.name]
 
     def _open(self) -> None:
-        if self.sim is None or not hasattr(self.sim, "contact"):
+        if not isinstance(self.sim, Scene):
             raise DeviceInitError(self.name, "the truth device needs a virtual scene",
                                   setting="scene",
                                   fix="Add a scene: section to the rig (scene: {seed: 1})")

@@ -2,7 +2,8 @@
 
 The source's oscillator runs ``drift_ppm`` fast, so its sample ``k`` at nominal rate ``r`` is
 taken at true time ``t0 + (k / r) / (1 + drift)`` and stamped ``offset_s + k / r`` on its own
-clock. Samples are delivered in bursts every ``burst_ms`` (like a USB-serial adapter), and a
+clock. Samples are delivered in bursts ``burst_min_ms`` to ``burst_max_ms`` apart (like a
+USB-serial adapter; equal bounds: a fixed interval), and a
 few are dropped (``drop_prob``): their sequence numbers are skipped, as a real instrument's
 would be. ``fault_after_s`` makes the source report a fault and go silent, to exercise a
 device failing mid-session.
@@ -38,8 +39,10 @@ class SimSignalOptions(EmulatorOptions):
     offset_s: float = Field(1000.0, ge=0)
     #: Probability that a sample is lost inside the source.
     drop_prob: float = Field(0.001, ge=0, le=0.5)
-    #: Delivery interval of bursts, in ms (0: each sample as soon as it is due).
-    burst_ms: float = Field(4.0, ge=0, le=100)
+    #: Delivery interval of bursts, uniform in ``burst_min_ms`` .. ``burst_max_ms`` ms
+    #: (0: each sample as soon as it is due).
+    burst_min_ms: float = Field(4.0, ge=0, le=100)
+    burst_max_ms: float = Field(4.0, ge=0, le=100)
     #: Report a fault and go silent this many seconds after START (0: never).
     fault_after_s: float = Field(0.0, ge=0)
 
@@ -54,6 +57,7 @@ class SimSignalEmulator(Emulator):
     def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
         self.rng = np.random.default_rng(self.options.seed)
+        self.burst_rng = np.random.default_rng(self.options.seed + 1)
         self.config = {"rate_hz": 1000.0, "channels": 3, "frame_rate_hz": 0.0,
                        "frame_width": 64, "frame_height": 48}
         self.streaming = False
@@ -136,17 +140,18 @@ class SimSignalEmulator(Emulator):
         freqs = np.arange(1, channels + 1, dtype=np.float64)
         t0 = timebase.monotonic()
         self.true_clock = (t0, drift, o.offset_s)
-        if hasattr(self.sim, "register_clock"):
+        if self.sim is not None:
             from devices.sim.clocks import Delivery, DeviceClock
 
             # the source's clock reads offset_s when streaming starts, at scene time now
             t_scene = self.sim.now()
             self.sim.register_clock(
                 self.device, DeviceClock(o.offset_s - t_scene * (1 + drift), o.drift_ppm),
-                Delivery(latency_ms=0.0, burst_ms=(o.burst_ms, o.burst_ms),
+                Delivery(latency_ms=0.0, burst_ms=(o.burst_min_ms, o.burst_max_ms),
                          drop_prob=o.drop_prob))
         k_sig = k_frame = 0
-        burst = o.burst_ms / 1000.0
+        lo_ms, hi_ms = min(o.burst_min_ms, o.burst_max_ms), o.burst_max_ms
+        burst = hi_ms / 1000.0
         while self.streaming and not self.stopping.is_set():
             now = timebase.monotonic()
             if o.fault_after_s and now - t0 >= o.fault_after_s:
@@ -184,6 +189,8 @@ class SimSignalEmulator(Emulator):
                 link.write(bytes(out), timeout_s=0.2)
             for frame in parser.feed(link.read(4096, 0.0)):
                 self._command(frame)
+            if hi_ms > lo_ms:
+                burst = float(self.burst_rng.uniform(lo_ms, hi_ms)) / 1000.0
             next_sig = t0 + (k_sig / rate) / (1 + drift)
             wake = max(next_sig, now + burst)
             if frame_rate > 0:

@@ -17,7 +17,8 @@ turns that into pressure with a linear skin stiffness. Then the sensor:
 It sends the bridge frame format (:mod:`devices.tactarray.protocol`) to a connected driver, in
 raw counts or in a pressure unit (``units=``), and can inject the faults a real bridge shows:
 skipped counters, duplicates, swapped (out-of-order) frames, frames of the wrong size or
-shape, garbage bytes (``p_skip`` ... ``p_garbage``: per-frame probabilities; what was injected
+shape, garbage bytes (``drop_prob``, ``duplicate_prob``, ``swap_prob``, ``size_error_prob``,
+``shape_error_prob``, ``garbage_prob``: per-frame probabilities; what was injected
 is counted in :attr:`TactArrayEmulator.injected`). :meth:`TactArrayEmulator.write_csv` writes
 a Chameleon-style CSV export of the same mat on its own clock, for the import path.
 
@@ -101,12 +102,16 @@ class TactArrayOptions(EmulatorOptions):
     #: First frame counter.
     counter_start: int = Field(0, ge=0, le=2**32 - 1)
     #: Faults of the bridge, probability per frame.
-    p_skip: float = _PROB
-    p_duplicate: float = _PROB
-    p_swap: float = _PROB
-    p_size: float = _PROB
-    p_shape: float = _PROB
-    p_garbage: float = _PROB
+    #: a frame the bridge never sends (its counter skips)
+    drop_prob: float = _PROB
+    duplicate_prob: float = _PROB
+    #: two frames sent out of order
+    swap_prob: float = _PROB
+    #: a frame whose size disagrees with its header, and one of the wrong rows x cols
+    size_error_prob: float = _PROB
+    shape_error_prob: float = _PROB
+    #: garbage bytes before a frame
+    garbage_prob: float = _PROB
     #: Without a session's scene: a virtual toucher presses and holds the arm in a loop.
     demo: bool = True
 
@@ -257,13 +262,9 @@ class TactArrayEmulator(Emulator):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         o = self.options
-        self.own_scene = not hasattr(self.sim, "indentation_at")
-        if self.own_scene:
-            from devices.sim.scene import Scene
-
-            self.scene: Any = Scene(seed=o.seed, spacing_mm=2.0, devices=[self.device])
-        else:
-            self.scene = self.sim
+        #: no session scene: a private one (and a demo toucher, see ``demo``)
+        self.private_scene = self.sim is None
+        self.scene = self.own_scene(spacing_mm=2.0)
         seed = device_seed(o.seed, self.device)
         self.model = MatModel(o, seed)
         base = self.scene.default_clock(self.device)
@@ -271,7 +272,7 @@ class TactArrayEmulator(Emulator):
                                  base.drift_ppm if o.drift_ppm is None else o.drift_ppm)
         self.scene.register_clock(self.device, self.clock,
                                   Delivery(latency_ms=0.0, burst_ms=(0.0, 0.0),
-                                           drop_prob=o.p_skip))
+                                           drop_prob=o.drop_prob))
         self.rng = np.random.default_rng(seed + 1)
         #: Faults injected so far, by kind (skip, duplicate, swap, size, shape, garbage_bytes).
         self.injected: Counter[str] = Counter()
@@ -298,7 +299,7 @@ class TactArrayEmulator(Emulator):
 
     def start_demo(self) -> None:
         """With its own scene and ``demo=1``: a virtual toucher presses the arm in a loop."""
-        if self.own_scene and self.options.demo and self._demo_thread is None:
+        if self.private_scene and self.options.demo and self._demo_thread is None:
             self._demo_thread = threading.Thread(target=self._demo, name="tactarray-demo",
                                                  daemon=True)
             self._demo_thread.start()
@@ -348,33 +349,33 @@ class TactArrayEmulator(Emulator):
         rnd = self.rng.random(6)
         out: list[bytes] = []
         kind = ""
-        if rnd[0] < o.p_garbage:
+        if rnd[0] < o.garbage_prob:
             junk = self.rng.integers(0, 256, int(self.rng.integers(1, 64)), dtype=np.uint8)
             out.append(junk.tobytes())
             self.injected["garbage_bytes"] += len(junk)
-        if rnd[1] < o.p_skip:
+        if rnd[1] < o.drop_prob:
             self.injected["skip"] += 1
             kind = "skip"
-        elif rnd[2] < o.p_size:
+        elif rnd[2] < o.size_error_prob:
             self.injected["size"] += 1
             kind = "size"
             good = p.encode_frame(counter, t_us, values, o.units)
             payload = good[p.HEADER_SIZE:-4][:-2]  # one element short, length says so
             out.append(p.encode(counter, t_us, o.rows, o.cols, payload,
                                 value_type=good[5], units=o.units))
-        elif rnd[3] < o.p_shape:
+        elif rnd[3] < o.shape_error_prob:
             self.injected["shape"] += 1
             kind = "shape"
             out.append(p.encode_frame(counter, t_us, np.ascontiguousarray(values.T), o.units))
         else:
             frame = p.encode_frame(counter, t_us, values, o.units)
-            if self._held is None and rnd[4] < o.p_swap:
+            if self._held is None and rnd[4] < o.swap_prob:
                 self.injected["swap"] += 1
                 self._held = frame  # sent after the next good frame: out of order
                 kind = "swap"
             else:
                 out.append(frame)
-                if rnd[5] < o.p_duplicate:
+                if rnd[5] < o.duplicate_prob:
                     self.injected["duplicate"] += 1
                     out.append(frame)
                     kind = "duplicate"
@@ -511,7 +512,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--units", default="counts", choices=["counts", *KPA_PER_UNIT])
     ap.add_argument("--set", action="append", metavar="KEY=VALUE",
-                    help="any option of sim://tactarray (repeatable), e.g. p_skip=0.01")
+                    help="any option of sim://tactarray (repeatable), e.g. drop_prob=0.01")
     ap.add_argument("--write-csv", metavar="FILE", help="write a CSV export and exit")
     ap.add_argument("--write-calibration", metavar="FILE",
                     help="write the emulated mat's calibration file and exit")

@@ -44,7 +44,7 @@ import threading
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from pydantic import Field
@@ -53,6 +53,9 @@ from scipy.spatial.transform import Rotation
 from devices import timebase
 from devices.emulator import Emulator, EmulatorOptions
 from devices.trakstar import protocol as p
+
+if TYPE_CHECKING:
+    from devices.sim.scene import Scene
 
 log = logging.getLogger(__name__)
 
@@ -151,7 +154,7 @@ class BirdEngine:
         The rig's name of the device (clock registry).
     """
 
-    def __init__(self, options: TrakStarOptions, scene: Any, device: str) -> None:
+    def __init__(self, options: TrakStarOptions, scene: Scene, device: str) -> None:
         from devices.sim.clocks import device_seed
 
         self.o = options
@@ -173,10 +176,8 @@ class BirdEngine:
         self._next_burst = 0.0
         if options.drift_ppm is not None:
             self.drift_ppm = float(options.drift_ppm)
-        elif hasattr(scene, "default_clock"):
-            self.drift_ppm = float(scene.default_clock(device).drift_ppm)
         else:
-            self.drift_ppm = 0.0
+            self.drift_ppm = float(scene.default_clock(device).drift_ppm)
         q_tx = p.angles_to_quaternion_xyzw(options.tx_azimuth_deg, options.tx_elevation_deg,
                                            options.tx_roll_deg)
         #: Transmitter orientation in the arm frame (x, y, z, w) and its origin, mm.
@@ -261,7 +262,7 @@ class BirdEngine:
         return st.t0 + (k / self.rate_hz) / (1.0 + self.drift_ppm * 1e-6)
 
     def _scene_time(self, st: _Stream, k: int) -> float:
-        speed = float(getattr(getattr(self.scene, "clock", None), "speed", 1.0))
+        speed = self.scene.speed
         return st.scene_t0 + speed * (k / self.rate_hz) / (1.0 + self.drift_ppm * 1e-6)
 
     def _run_stream(self, now: float) -> None:
@@ -313,16 +314,15 @@ class BirdEngine:
 
         scene_t0 = float(self.scene.now())
         self.stream = _Stream(sensors, self.group and len(sensors) > 1, now, scene_t0)
-        if hasattr(self.scene, "register_clock"):
-            # device time (measurement index / nominal rate) against scene time
-            speed = float(getattr(getattr(self.scene, "clock", None), "speed", 1.0))
-            rate = (1.0 + self.drift_ppm * 1e-6) / speed
-            self.scene.register_clock(
-                self.device, DeviceClock(-rate * scene_t0, (rate - 1.0) * 1e6),
-                Delivery(latency_ms=0.0, burst_ms=(self.o.burst_min_ms, self.o.burst_max_ms)),
-                rate_hz=self.rate_hz, sensors=list(sensors),
-                byte_drop_prob=self.o.drop_byte_prob,
-                byte_corrupt_prob=self.o.corrupt_byte_prob)
+        # device time (measurement index / nominal rate) against scene time
+        speed = self.scene.speed
+        rate = (1.0 + self.drift_ppm * 1e-6) / speed
+        self.scene.register_clock(
+            self.device, DeviceClock(-rate * scene_t0, (rate - 1.0) * 1e6),
+            Delivery(latency_ms=0.0, burst_ms=(self.o.burst_min_ms, self.o.burst_max_ms)),
+            rate_hz=self.rate_hz, sensors=list(sensors),
+            drop_byte_prob=self.o.drop_byte_prob,
+            corrupt_byte_prob=self.o.corrupt_byte_prob)
 
     # -- commands ------------------------------------------------------------------------
 
@@ -459,7 +459,7 @@ def _rotvec_quaternion(v: np.ndarray) -> tuple[float, float, float, float]:
     return (x * k, y * k, z * k, math.cos(angle / 2.0))
 
 
-def _scene_for(sim: Any, seed: int) -> Any:
+def _scene_for(sim: Scene | None, seed: int) -> Scene:
     if sim is not None:
         return sim
     from devices.sim.scene import Scene
@@ -487,7 +487,7 @@ class TrakStarEmulator(Emulator):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self.scene = _scene_for(self.sim, self.options.seed)
+        self.scene = self.own_scene()
         self.engine: BirdEngine | None = None
 
     @classmethod
