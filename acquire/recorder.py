@@ -69,6 +69,8 @@ __all__ = ["DeviceStatus", "Recorder", "SessionError", "SessionResult", "StreamS
 
 #: Host-time interval of the ``/clock/<device>`` estimates of each stream, ns.
 CLOCK_INTERVAL_NS = 1_000_000_000
+#: Queue length of each reader on a time base where readers wait for the writer.
+LOSSLESS_QUEUE_SIZE = 64
 
 
 class SessionError(RuntimeError):
@@ -415,7 +417,7 @@ class Recorder:
                 streams[spec.name] = _Stream(spec, sst.topic, cid, spec.schema, ClockModel(),
                                              sst)
                 status.streams[spec.name] = sst
-            reader = _Reader(dev, status, queue.Queue(self.cfg.session.queue_size), streams)
+            reader = _Reader(dev, status, queue.Queue(self._queue_size()), streams)
             reader.clock_channel = self.writer.add_channel(
                 clock_topic(dev.name), _CLOCK_SCHEMA, {"device": dev.name})
             self.readers.append(reader)
@@ -509,6 +511,13 @@ class Recorder:
         finally:
             r.done.set()
             wake.set()
+
+    def _queue_size(self) -> int:
+        """Samples a reader may queue for the writer: the rig's ``queue_size``; on a virtual
+        clock, where readers wait for the writer instead of dropping, a short queue keeps
+        the memory bounded (camera frames are megabytes)."""
+        size = self.cfg.session.queue_size
+        return min(size, LOSSLESS_QUEUE_SIZE) if timebase.current().lossless else size
 
     def _put(self, r: _Reader, sample: Sample) -> None:
         """Queue a sample for the writer. On real time a full queue drops it (the device

@@ -116,9 +116,10 @@ class EncodeTimer:
         self.cv2.imencode = self.original
 
 
-def baseline_camera(frames: int = 60) -> float:
-    """CPU seconds per frame of rendering + encoding one emulated capture (720p colour,
-    NFOV unbinned depth) of a touching hand, alone in a loop."""
+def baseline_camera(frames: int = 60) -> tuple[float, float]:
+    """CPU seconds (every thread) per frame of rendering + encoding one emulated capture
+    (720p colour, NFOV unbinned depth) of a touching hand, alone in a loop; and wall
+    seconds per frame (depth and colour render on two workers)."""
     import devices.kinect.emulator as ke
     from devices.cues import TrialSpec
     from devices.sim.scene import Scene
@@ -129,11 +130,11 @@ def baseline_camera(frames: int = 60) -> float:
     cfg = ke.Config(color_resolution=ke.ColorResolution.RES_720P,
                     depth_mode=ke.DepthMode.NFOV_UNBINNED, camera_fps=ke.FPS.FPS_30)
     emu.prepare(cfg)
-    t0 = time.thread_time()
+    c0, w0 = time.process_time(), time.monotonic()
     for k in range(frames):
         t = 0.5 + k / 30
         emu.render_capture(cfg, k, 0, 0, t, t)
-    return (time.thread_time() - t0) / frames
+    return (time.process_time() - c0) / frames, (time.monotonic() - w0) / frames
 
 
 def run_rig(name: str, duration_s: float) -> dict[str, Any]:
@@ -161,9 +162,10 @@ def main(argv: list[str] | None = None) -> int:
                     default=["sim-area", "sim-velocity", "sim-depth", "sim-demo"])
     args = ap.parse_args(argv)
     print(f"machine: {psutil.cpu_count()} cores, load {psutil.getloadavg()[0]:.1f}")
-    per_frame = baseline_camera()
-    print(f"baseline: render + encode of one capture alone: {per_frame * 1000:.1f} ms CPU "
-          f"-> {per_frame * 30:.2f} CPU s per virtual s at 30 fps")
+    cpu_frame, wall_frame = baseline_camera()
+    print(f"baseline: render + encode of one capture alone: {cpu_frame * 1000:.1f} ms CPU, "
+          f"{wall_frame * 1000:.1f} ms wall -> {wall_frame * 30:.2f} wall s per virtual s "
+          "at 30 fps")
     roles = ["render", "encode", "emulators", "read+parse", "write", "other"]
     print(f"{'rig':<13} {'virtual s':>9} {'wall s':>7} {'wall/virt':>9} {'frames':>6} "
           f"{'MB':>6} | CPU s per virtual s: " + " ".join(f"{r:>10}" for r in roles))

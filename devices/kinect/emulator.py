@@ -665,16 +665,26 @@ class KinectEmulator:
         self.open_ids: set[int] = set()
         self.last_run: _Run | None = None
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self._color_pool: concurrent.futures.ThreadPoolExecutor | None = None
 
     @property
     def render_pool(self) -> concurrent.futures.ThreadPoolExecutor:
-        """The worker that renders captures (one: the renderer is not shared by threads;
-        open3d and OpenCV release the GIL, so it runs beside the rest of the process)."""
+        """The worker that renders captures (the depth image; open3d, numpy and OpenCV
+        release the GIL, so it runs beside the rest of the process)."""
         with self._lock:
             if self._pool is None:
                 self._pool = concurrent.futures.ThreadPoolExecutor(
                     1, thread_name_prefix=f"render-{self.device}")
             return self._pool
+
+    @property
+    def color_pool(self) -> concurrent.futures.ThreadPoolExecutor:
+        """The worker that renders and encodes the colour image, beside the depth image."""
+        with self._lock:
+            if self._color_pool is None:
+                self._color_pool = concurrent.futures.ThreadPoolExecutor(
+                    1, thread_name_prefix=f"render-color-{self.device}")
+            return self._color_pool
 
     @classmethod
     def parse_options(cls, options: Mapping[str, Any]) -> KinectEmulatorOptions:
@@ -891,13 +901,16 @@ class KinectEmulator:
                        t_color: float, t_depth: float) -> EmulatedCapture:
         """Render one capture: frame ``k``, colour at ``t_color``, depth at ``t_depth`` (scene
         seconds), with those device timestamps (µs)."""
-        import cv2
-
         cfg, opt = config, self.options
         rng = np.random.default_rng(device_seed(opt.seed + k, f"{self.device}-{self.runs}"))
+        rng_color = np.random.default_rng(device_seed(opt.seed + k,
+                                                      f"{self.device}-{self.runs}-color"))
         dcam, ccam = self.cameras(cfg)
         cap = EmulatedCapture(frame_index=k, scene_time_s=t_color, depth_scene_time_s=t_depth)
         passive = cfg.depth_mode == DepthMode.PASSIVE_IR
+        # the colour image (and its MJPEG) on the second worker while this one does depth
+        color_job = (self.color_pool.submit(self._color_image, cfg, ccam, t_color, rng_color)
+                     if ccam is not None and dcam is not None and not passive else None)
         if dcam is not None:
             shape = (dcam.height, dcam.width)
             ir_rng = np.random.default_rng(device_seed(opt.seed + k, f"{self.device}-ir"))
@@ -911,17 +924,23 @@ class KinectEmulator:
                                                          res.label, shape, ir_rng)
             cap.ir_timestamp_usec = depth_ts_us
         if ccam is not None:
-            bgr = self.render_color(t_color, ccam, rng)
-            cap.rendered_bgr = bgr
-            if cfg.color_format == ImageFormat.COLOR_BGRA32:
-                cap.color = cv2.cvtColor(bgr, cv2.COLOR_BGR2BGRA)
-            else:
-                ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, opt.jpeg_quality])
-                if not ok:
-                    raise RuntimeError("cv2.imencode could not encode the colour image")
-                cap.color = np.asarray(buf, dtype=np.uint8).reshape(-1)
+            cap.rendered_bgr, cap.color = (color_job.result() if color_job is not None else
+                                           self._color_image(cfg, ccam, t_color, rng_color))
             cap.color_timestamp_usec = color_ts_us
         return cap
+
+    def _color_image(self, cfg: Config, ccam: CameraModel, t_color: float,
+                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(rendered B, G, R image, what the camera sends: MJPEG bytes or BGRA)."""
+        import cv2
+
+        bgr = self.render_color(t_color, ccam, rng)
+        if cfg.color_format == ImageFormat.COLOR_BGRA32:
+            return bgr, cv2.cvtColor(bgr, cv2.COLOR_BGR2BGRA)
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, self.options.jpeg_quality])
+        if not ok:
+            raise RuntimeError("cv2.imencode could not encode the colour image")
+        return bgr, np.asarray(buf, dtype=np.uint8).reshape(-1)
 
 
 class _EmulatedPyK4A:

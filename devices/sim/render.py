@@ -31,6 +31,7 @@ Kinect. A colour camera is the reference camera moved by its extrinsics.
 from __future__ import annotations
 
 import logging
+import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -365,7 +366,7 @@ class Renderer:
         self._cushion = (scene.placement.arm_to_camera(quad).astype(np.float32),
                          np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32))
         self._hand_cache: dict[tuple[float, ...], tuple[np.ndarray, np.ndarray]] = {}
-        self._hand_scenes: dict[tuple[float, ...], Any] = {}
+        self._hand_scenes: dict[tuple[tuple[float, ...], int], Any] = {}
         self._part_cache: dict[Any, tuple[np.ndarray, np.ndarray]] = {}
         self._backgrounds: dict[CameraModel, _Background] = {}
         self._last_hand: dict[CameraModel, tuple[Any, ...]] = {}
@@ -447,9 +448,10 @@ class Renderer:
 
     def _hand_scene(self, flexion: tuple[float, ...]) -> Any:
         """A ray-casting scene of the hand in its own frame, cached by flexion so that its
-        bounding-volume hierarchy is built once per hand shape, not once per frame."""
+        bounding-volume hierarchy is built once per hand shape, not once per frame (and per
+        thread: cameras rendered on two threads never share one)."""
         key = tuple(round(f, 2) for f in flexion)
-        rc = self._hand_scenes.get(key)
+        rc = self._hand_scenes.get((key, threading.get_ident()))
         if rc is None:
             o3d = self._o3d
             hv, hf = self.hand_mesh_local(key)
@@ -458,7 +460,7 @@ class Renderer:
                              o3d.core.Tensor(hf.astype(np.uint32)))
             if len(self._hand_scenes) > 64:
                 self._hand_scenes.clear()
-            self._hand_scenes[key] = rc
+            self._hand_scenes[(key, threading.get_ident())] = rc
         return rc
 
     def _cast_hand(self, rc: Any, origin_local: np.ndarray, m: np.ndarray,
