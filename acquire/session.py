@@ -37,7 +37,7 @@ from acquire.recorder import (
 )
 from acquire.trialrunner import NoStopRuleError, Operator, TrialRunner
 from devices.base import Device
-from devices.cues import TrialListener
+from devices.cues import Paced, TrialListener
 
 log = logging.getLogger(__name__)
 
@@ -94,9 +94,9 @@ class Session(Recorder):
         self.auto = auto
         self.operator = operator
         every = [*([sim] if isinstance(sim, TrialListener) else []), *listeners]
-        #: seconds of the time base per protocol second (a scene running faster than real
-        #: time shortens the trials)
-        speed = float(getattr(sim, "speed", 1.0)) if sim is not None else 1.0
+        # seconds of the time base per protocol second (a scene running faster than real
+        # time shortens the trials)
+        speed = float(sim.speed) if isinstance(sim, Paced) else 1.0
         self.runner = TrialRunner(self.cfg, self, auto=auto, operator=operator,
                                   duration_s=duration_s, listeners=every,
                                   time_scale=1.0 / speed)

@@ -12,7 +12,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["TrialListener", "TrialSpec"]
+__all__ = ["Paced", "TrialListener", "TrialSpec"]
 
 
 @dataclass(frozen=True)
@@ -52,3 +52,13 @@ class TrialListener(Protocol):
 
     def end_trial(self) -> None:
         """The current trial ends now."""
+
+
+@runtime_checkable
+class Paced(Protocol):
+    """A listener whose world runs ``speed`` protocol seconds per second of the time base (a
+    virtual scene run faster than real time for tests): the session scales trials by it."""
+
+    @property
+    def speed(self) -> float:
+        """Protocol seconds per second of the time base."""

@@ -43,8 +43,12 @@ def test_demo_writes_a_session_and_describes_it(demo) -> None:
     for t in ("/truth/contact", "/truth/hand", "/kinect/color", "/kinect/depth", "/em/pose",
               "/laser/distance", "/mat/pressure"):
         assert topics[t].dropped == 0, t
-    # the camera at 30 fps through the whole session (it starts first)
-    assert topics["/kinect/color"].count >= 30 * (s.duration_s - 0.5)
+    # every frame at 30 fps from the first the session read (the SDK's queue keeps the last
+    # four while the other devices start) to the end
+    color = topics["/kinect/color"]
+    span_s = (color.last_log_ns - color.first_log_ns) / 1e9
+    assert color.count == pytest.approx(span_s * 30 + 1, abs=1)
+    assert span_s > s.duration_s - 1.5
 
 
 def test_demo_truth_passes_the_analytic_checks(demo) -> None:
