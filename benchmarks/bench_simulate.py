@@ -46,6 +46,7 @@ class ThreadSampler:
         self.proc = psutil.Process()
         self.interval_s = interval_s
         self.cpu: dict[int, float] = {}
+        self.cpu0: dict[int, float] = {}
         self.names: dict[int, str] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="bench-sampler", daemon=True)
@@ -63,6 +64,7 @@ class ThreadSampler:
 
     def start(self) -> None:
         self._sample()
+        self.cpu0 = dict(self.cpu)  # threads of earlier runs count from here
         self._thread.start()
 
     def stop(self) -> dict[str, float]:
@@ -71,7 +73,7 @@ class ThreadSampler:
         self._sample()
         out: dict[str, float] = defaultdict(float)
         for tid, cpu in self.cpu.items():
-            out[_role(self.names.get(tid, ""))] += cpu
+            out[_role(self.names.get(tid, ""))] += cpu - self.cpu0.get(tid, 0.0)
         return dict(out)
 
 
