@@ -99,7 +99,8 @@ def test_auto_session_loses_nothing_and_counts_the_sources_drops(tmp_path: Path)
 def test_clock_estimates_track_the_source_drift(tmp_path: Path) -> None:
     from processing.load import read_messages
 
-    r = parse_rig(RIG.format(extra="").replace("drop_prob=0.01", "drift_ppm=300&burst_min_ms=2&burst_max_ms=2"))
+    r = parse_rig(RIG.format(extra="").replace("drop_prob=0.01",
+                                               "drift_ppm=300&burst_min_ms=2&burst_max_ms=2"))
     res = Session(r, out_dir=tmp_path, duration_s=3.0, auto=True).run()
     est = [m.message for m in read_messages(res.path, ["/clock/a"])
            if m.message["stream"] == "signal"]
