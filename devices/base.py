@@ -14,7 +14,6 @@ from __future__ import annotations
 import abc
 import importlib
 import logging
-import time
 import warnings
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -24,6 +23,7 @@ from typing import Any, ClassVar, Protocol, Self, TypeVar, runtime_checkable
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
+from devices import timebase
 from devices.errors import (
     DeviceDisconnectedError,
     DeviceError,
@@ -103,7 +103,7 @@ class Sample:
         The instrument's own clock, in ns; when the instrument has none, the sample index over
         the nominal rate, with ``device_time_derived`` set.
     host_time_ns
-        ``time.monotonic_ns()`` when the bytes arrived.
+        Host monotonic time (:func:`devices.timebase.now_ns`) when the bytes arrived.
     payload
         What the stream's schema encodes.
     device_time_derived
@@ -348,14 +348,14 @@ class Device(abc.ABC):
             return self._pending.popleft()
         if self._state != "started":
             raise DeviceError(self.name, f"read() while {self._state}", fix="call start() first")
-        deadline = time.monotonic() + timeout_s
+        deadline = timebase.monotonic() + timeout_s
         while True:
-            remaining = max(0.0, deadline - time.monotonic())
+            remaining = max(0.0, deadline - timebase.monotonic())
             got = self._read_internal(remaining)
             if got:
                 self._pending.extend(got)
                 return self._pending.popleft()
-            if time.monotonic() >= deadline:
+            if timebase.monotonic() >= deadline:
                 return None
 
     def reconnect(self) -> None:
@@ -430,10 +430,10 @@ class Device(abc.ABC):
         frames
             The driver's decoded frames, in arrival order.
         host_ns
-            When their bytes arrived (``time.monotonic_ns()``); now when None.
+            When their bytes arrived (``timebase.now_ns()``); now when None.
         """
         self._early = list(frames)
-        self._early_host_ns = time.monotonic_ns() if host_ns is None else host_ns
+        self._early_host_ns = timebase.now_ns() if host_ns is None else host_ns
 
     def _early_or_read(self, timeout_s: float, parse: Callable[[bytes], Sequence[F]],
                        max_bytes: int = 1 << 20) -> tuple[Sequence[F], int] | None:
@@ -443,7 +443,7 @@ class Device(abc.ABC):
         Returns
         -------
         (frames, host_ns) or None
-            The frames with the arrival time of their bytes (``time.monotonic_ns()``); None
+            The frames with the arrival time of their bytes (``timebase.now_ns()``); None
             when no byte arrived.
         """
         if self._early:
@@ -451,7 +451,7 @@ class Device(abc.ABC):
             self._early = []
             return frames, self._early_host_ns
         data = self.transport.read(max_bytes, timeout_s)
-        host_ns = time.monotonic_ns()
+        host_ns = timebase.now_ns()
         if not data:
             return None
         return parse(data), host_ns

@@ -20,6 +20,7 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
+from devices import memlink
 from devices.errors import (
     DeviceDisconnectedError,
     DeviceInitError,
@@ -393,6 +394,42 @@ class UsbTransport(Transport):
         UsbTransport.__init__(self, self.url, self.device, vid, pid, options, find=find)
 
 
+class MemoryTransport(Transport):
+    """The driver's end of an emulator's in-memory link (``mem://NAME``)."""
+
+    def __init__(self, url: str, device: str, name: str, settings: Mapping[str, Any]) -> None:
+        super().__init__(url, device)
+        pipe = memlink.lookup(name)
+        if pipe is None:
+            raise DeviceNotFoundError(device, f"no in-memory link {url}", setting="url",
+                                      fix="mem:// links are made by sim:// emulators")
+        self.pipe = pipe
+        pipe.host_settings = dict(settings)
+
+    def read(self, max_bytes: int = 65536, timeout_s: float = 0.1) -> bytes:
+        try:
+            return self.pipe.driver_read(max_bytes, timeout_s)
+        except memlink.MemoryLinkClosedError as err:
+            raise DeviceDisconnectedError(self.device, f"{self.url} was closed") from err
+
+    def write(self, data: bytes) -> None:
+        try:
+            self.pipe.driver_write(data)
+        except memlink.MemoryLinkClosedError as err:
+            raise DeviceDisconnectedError(self.device, f"{self.url} was closed") from err
+
+    def set_baudrate(self, baudrate: int) -> None:
+        assert self.pipe.host_settings is not None
+        self.pipe.host_settings["baudrate"] = baudrate
+
+    def close(self) -> None:
+        pass  # the emulator owns the pipe
+
+    def reopen(self) -> None:
+        if self.pipe.closed:
+            raise DeviceNotFoundError(self.device, f"{self.url} is closed")
+
+
 class SimTransport(Transport):
     """A running emulator and the driver's end of its link; closing stops the emulator."""
 
@@ -492,6 +529,8 @@ def open_transport(
         if not m:
             raise TransportURLError(f"{url!r}: expected usb://VID:PID in hex, e.g. usb://04b4:1005")
         return UsbTransport(url, device, int(m.group(1), 16), int(m.group(2), 16), parsed)
+    if parsed.scheme == "mem":
+        return MemoryTransport(url, device, parsed.target, serial_defaults or {})
     if parsed.scheme == "sim":
         cls = _check_emulator(parsed, device=device, plugin=plugin, emulator=emulator)
         options = {k: v[-1] for k, v in parsed.options.items()}

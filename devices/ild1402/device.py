@@ -38,12 +38,12 @@ command) and ``boot_banner`` (the start of the boot message, documented only as 
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Sequence
 from typing import Any, ClassVar, Literal
 
 from pydantic import Field, field_validator, model_validator
 
+from devices import timebase
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
 from devices.derived_time import ArrivalIndexer
 from devices.errors import (
@@ -326,9 +326,9 @@ class ILD1402(Device):
         self.transport.flush_input()
         self._parser.reset()
         heard = False
-        deadline = time.monotonic() + timeout_s
+        deadline = timebase.monotonic() + timeout_s
         next_query = 0.0
-        while (now := time.monotonic()) < deadline:
+        while (now := timebase.monotonic()) < deadline:
             if now >= next_query:
                 self.transport.write(p.PROTOCOL_QUERY)
                 next_query = now + _QUERY_REPEAT_S
@@ -363,9 +363,9 @@ class ILD1402(Device):
 
     def _legacy_reply(self, code: int) -> p.Legacy1401Reply | None:
         """The 1401-protocol reply to command ``code`` within ``reply_timeout_s``."""
-        deadline = time.monotonic() + self.settings.reply_timeout_s
+        deadline = timebase.monotonic() + self.settings.reply_timeout_s
         legacy = p.StreamParser("binary", self._banner, legacy=True)
-        while time.monotonic() < deadline:
+        while timebase.monotonic() < deadline:
             for ev in legacy.feed(self.transport.read(4096, 0.05)):
                 if isinstance(ev, p.Legacy1401Reply) and ev.code & 0x3F == code:
                     return ev
@@ -375,10 +375,10 @@ class ILD1402(Device):
         """Wait for the sensor to come back after a reset, then check its protocol."""
         s = self.settings
         self._parser.reset()
-        start = time.monotonic()
+        start = timebase.monotonic()
         deadline = start + s.boot_timeout_s
         next_query = start + _FIRST_QUERY_DELAY_S
-        while (now := time.monotonic()) < deadline:
+        while (now := timebase.monotonic()) < deadline:
             if now >= next_query:
                 self.transport.write(p.PROTOCOL_QUERY)
                 next_query = now + _QUERY_REPEAT_S
@@ -410,8 +410,8 @@ class ILD1402(Device):
         """
         s = self.settings
         self.transport.write(p.encode_command(command, *data))
-        deadline = time.monotonic() + s.reply_timeout_s
-        while (left := deadline - time.monotonic()) > 0:
+        deadline = timebase.monotonic() + s.reply_timeout_s
+        while (left := deadline - timebase.monotonic()) > 0:
             events = self._parser.feed(self.transport.read(65536, min(left, 0.05)))
             for i, ev in enumerate(events):
                 if isinstance(ev, p.Reply) and ev.command == command:
@@ -443,7 +443,7 @@ class ILD1402(Device):
         self._seq = 0
         self._first = True
         self._command(p.Command.DAT_OUT_ON)
-        self._last_data_s = time.monotonic()
+        self._last_data_s = timebase.monotonic()
 
     def _stop(self) -> None:
         try:
@@ -476,7 +476,7 @@ class ILD1402(Device):
         got = self._early_or_read(timeout_s, self._parser.feed, 65536)
         if got is None:
             self._check_silence()
-            return self._samples(self._indexer.pop_ready(time.monotonic_ns()))
+            return self._samples(self._indexer.pop_ready(timebase.now_ns()))
         events, host_ns = got
         values: list[tuple[int, tuple[int, int]]] = []
         for ev in events:
@@ -493,15 +493,15 @@ class ILD1402(Device):
             else:
                 log.debug("%s: %r while streaming", self.name, ev)
         if values:
-            self._last_data_s = time.monotonic()
+            self._last_data_s = timebase.monotonic()
             self._indexer.push(values, host_ns)
         else:
             self._check_silence()
-        return self._samples(self._indexer.pop_ready(time.monotonic_ns()))
+        return self._samples(self._indexer.pop_ready(timebase.now_ns()))
 
     def _check_silence(self) -> None:
         limit = self.settings.data_timeout_s
-        if limit and time.monotonic() - self._last_data_s > limit:
+        if limit and timebase.monotonic() - self._last_data_s > limit:
             raise DeviceDisconnectedError(
                 self.name, f"no measurement from {self.url} for {limit} s",
                 setting="settings.data_timeout_s",

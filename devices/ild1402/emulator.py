@@ -47,7 +47,6 @@ import logging
 import math
 import struct
 import termios
-import time
 import warnings
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
@@ -56,6 +55,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from pydantic import Field, field_validator
 
+from devices import timebase
 from devices.emulator import Emulator, EmulatorOptions
 from devices.ild1402 import protocol as p
 
@@ -69,8 +69,6 @@ LAG_CYCLES = 4
 COUNTER_MODULO = 16000
 #: Bit times of one byte on an 8N1 line (the real pacing of the bytes).
 _BITS_PER_BYTE = 10
-_SPEEDS = {getattr(termios, f"B{b}"): b for b in (*p.BAUDRATES, 4800, 230400, 460800)
-           if hasattr(termios, f"B{b}")}
 _MODEL = "ILD 1402: Standard"
 
 
@@ -91,10 +89,12 @@ class ILD1402Options(EmulatorOptions):
     drift_ppm: float | None = Field(None, ge=-1000, le=1000)
     #: Standard deviation of the measurement noise, um (10: the static resolution).
     noise_um: float = Field(10.0, ge=0, le=10000)
-    #: USB-serial delivery: bursts spaced uniformly in 1 ms .. ``burst_ms``; 0: every ms.
-    burst_ms: float = Field(16.0, ge=0, le=100)
+    #: USB-serial delivery: bursts spaced uniformly in ``burst_min_ms`` .. ``burst_max_ms``
+    #: (``burst_max_ms=0``: every ms).
+    burst_min_ms: float = Field(1.0, ge=0, le=100)
+    burst_max_ms: float = Field(16.0, ge=0, le=100)
     #: Probability that a byte of measurement data is replaced by a random byte.
-    corrupt_prob: float = Field(0.0, ge=0, le=0.5)
+    corrupt_byte_prob: float = Field(0.0, ge=0, le=0.5)
     #: Probability that a byte of measurement data is lost.
     drop_byte_prob: float = Field(0.0, ge=0, le=0.5)
     #: Probability that a measurement is ``not evaluable`` (16376).
@@ -183,12 +183,7 @@ class ILD1402Emulator(Emulator):
         super().__init__(*args, **kwargs)
         o = self.options
         self.rng = np.random.default_rng(o.seed)
-        if hasattr(self.sim, "laser_distance") and hasattr(self.sim, "clock"):
-            self.scene: Any = self.sim
-        else:
-            from devices.sim.scene import Scene
-
-            self.scene = Scene(seed=o.seed, devices=[self.device])
+        self.scene = self.own_scene()
         arm = self.scene.arm
         y = arm.length_mm / 2 if o.y_mm is None else o.y_mm
         crest = float(arm.semi_axes(y)[1])
@@ -263,7 +258,7 @@ class ILD1402Emulator(Emulator):
         parser = p.CommandParser()
         self._power_up()
         while not self.stopping.is_set():
-            now = time.monotonic()
+            now = timebase.monotonic()
             if self._boot_until is not None and now >= self._boot_until:
                 self._finish_boot()
             run = self.run
@@ -275,7 +270,7 @@ class ILD1402Emulator(Emulator):
                 wake = min(wake, self._next_burst)
             if self._boot_until is not None:
                 wake = min(wake, self._boot_until)
-            data = link.read(4096, max(0.0, wake - time.monotonic()))
+            data = link.read(4096, max(0.0, wake - timebase.monotonic()))
             if not data:
                 continue
             if self._boot_until is not None or not self._line_ok():
@@ -293,12 +288,12 @@ class ILD1402Emulator(Emulator):
         self.laser_on = True
         self.dat_out = True
         self.run = None
-        self._boot_until = time.monotonic() + self.options.boot_ms / 1000.0
+        self._boot_until = timebase.monotonic() + self.options.boot_ms / 1000.0
 
     def _reboot(self) -> None:
         self.reboots += 1
         self.run = None
-        self._boot_until = time.monotonic() + self.options.boot_ms / 1000.0
+        self._boot_until = timebase.monotonic() + self.options.boot_ms / 1000.0
 
     def _finish_boot(self) -> None:
         self._boot_until = None
@@ -451,13 +446,7 @@ class ILD1402Emulator(Emulator):
 
     def _host_baud(self) -> int | None:
         """The host's line speed (the pseudo-terminal's), or None on a socket."""
-        link = self.link
-        if link is None or link.sock is not None:
-            return None
-        try:
-            return _SPEEDS.get(termios.tcgetattr(link.fd)[5], -1)
-        except (termios.error, OSError):
-            return None
+        return None if self.link is None else self.link.host_baudrate()
 
     def _line_ok(self) -> bool:
         host = self._host_baud()
@@ -476,15 +465,15 @@ class ILD1402Emulator(Emulator):
         self.link.write(data, timeout_s=timeout_s)
 
     def _burst_gap(self) -> float:
-        hi = self.options.burst_ms
+        hi = self.options.burst_max_ms
         if hi <= 0:
             return 0.001
-        return float(self.rng.uniform(min(1.0, hi), hi)) / 1000.0
+        return float(self.rng.uniform(min(self.options.burst_min_ms, hi), hi)) / 1000.0
 
     # -- measuring --------------------------------------------------------------------------
 
     def _speed(self) -> float:
-        return float(getattr(self.scene.clock, "speed", 1.0))
+        return self.scene.speed
 
     def _update_stream(self) -> None:
         want = (self.protocol == "1402" and self.output_channel == p.OUTPUT_RS422
@@ -496,7 +485,7 @@ class ILD1402Emulator(Emulator):
 
     def _start_run(self) -> None:
         o = self.options
-        t0_ns = time.monotonic_ns()
+        t0_ns = timebase.now_ns()
         clock = self.scene.clock
         speed = self._speed()
         scene_t0 = (t0_ns - clock.t0_monotonic_ns) / 1e9 * speed
@@ -505,21 +494,20 @@ class ILD1402Emulator(Emulator):
         self.run = self.last_run = _Run(t0_ns / 1e9, scene_t0, self.rate_hz, divisor, grid)
         self._grid_cache.clear()
         self._history = np.full(self.av_number - 1, np.nan)
-        self._next_burst = time.monotonic() + self._burst_gap()
-        if hasattr(self.scene, "register_clock"):
-            from devices.sim.clocks import Delivery, DeviceClock
+        self._next_burst = timebase.monotonic() + self._burst_gap()
+        from devices.sim.clocks import Delivery, DeviceClock
 
-            # device time = cycle / rate = (1 + drift) / speed * (t_scene - scene_t0)
-            scale = (1 + self.drift) / speed
-            lag_ms = (LAG_CYCLES + 1) / self.rate_hz * 1000.0
-            self.scene.register_clock(
-                self.device, DeviceClock(-scale * scene_t0, (scale - 1) * 1e6),
-                Delivery(latency_ms=lag_ms,
-                         burst_ms=(min(1.0, o.burst_ms), o.burst_ms) if o.burst_ms else
-                         (0.0, 0.0),
-                         drop_prob=1 - (1 - o.drop_byte_prob) ** 2, seed=o.seed),
-                time_base="sample index / measuring rate", measuring_rate_hz=self.rate_hz,
-                divisor=divisor)
+        # device time = cycle / rate = (1 + drift) / speed * (t_scene - scene_t0)
+        scale = (1 + self.drift) / speed
+        lag_ms = (LAG_CYCLES + 1) / self.rate_hz * 1000.0
+        self.scene.register_clock(
+            self.device, DeviceClock(-scale * scene_t0, (scale - 1) * 1e6),
+            Delivery(latency_ms=lag_ms,
+                     burst_ms=(min(o.burst_min_ms, o.burst_max_ms), o.burst_max_ms)
+                     if o.burst_max_ms else (0.0, 0.0),
+                     drop_prob=1 - (1 - o.drop_byte_prob) ** 2, seed=o.seed),
+            time_base="sample index / measuring rate", measuring_rate_hz=self.rate_hz,
+            divisor=divisor)
         log.debug("emulator ild1402: output at %d Hz / %d", self.rate_hz, divisor)
 
     def _emit(self, run: _Run, now: float) -> None:
@@ -597,7 +585,7 @@ class ILD1402Emulator(Emulator):
         if cached is not None:
             return cached
         t = run.scene_t0_s + self._speed() * (j * run.grid / run.rate_hz) / (1 + self.drift)
-        pose = self.scene.pose(t) if hasattr(self.scene, "pose") else None
+        pose = self.scene.pose(t)
         if pose is not None and _same_pose(pose, self._last_pose):
             d = self._last_distance
         else:
@@ -629,11 +617,11 @@ class ILD1402Emulator(Emulator):
     def _damage(self, data: bytes) -> bytes:
         """Corrupt and drop bytes on request."""
         o = self.options
-        if not (o.corrupt_prob or o.drop_byte_prob):
+        if not (o.corrupt_byte_prob or o.drop_byte_prob):
             return data
         arr = np.frombuffer(data, dtype=np.uint8).copy()
-        if o.corrupt_prob:
-            hit = self.rng.random(arr.size) < o.corrupt_prob
+        if o.corrupt_byte_prob:
+            hit = self.rng.random(arr.size) < o.corrupt_byte_prob
             arr[hit] = self.rng.integers(0, 256, int(hit.sum()), dtype=np.uint8)
             self.corrupted_bytes += int(hit.sum())
         if o.drop_byte_prob:

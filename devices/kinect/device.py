@@ -51,8 +51,8 @@ Time
 Each image keeps both of its timestamps: the **device timestamp** (µs, the middle of the
 exposure on the camera's clock, which starts at 0 when the cameras start) becomes
 ``device_time_ns`` (MCAP ``publish_time``), and the SDK's **host timestamp** (ns, taken when the
-image was received; pyk4a gives it on ``time.perf_counter_ns()``'s clock, which the driver
-maps to ``time.monotonic_ns()``) becomes ``host_time_ns`` (MCAP ``log_time``). The SDK has no
+image was received; pyk4a gives it on ``timebase.perf_counter_ns()``'s clock, which the driver
+maps to ``timebase.now_ns()``) becomes ``host_time_ns`` (MCAP ``log_time``). The SDK has no
 frame counter: the sequence number is the frame index computed from the device timestamp
 (``round((t - t_first) * fps)``), so a frame the camera exposed but the host never got is a
 gap in ``sequence`` and is counted as a drop. A restart of the cameras continues the
@@ -83,13 +83,13 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
-import time
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field
 
+from devices import timebase
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
 from devices.errors import (
     DeviceDisconnectedError,
@@ -479,7 +479,7 @@ class AzureKinect(Device):
             st.first_us = None
             st.base = st.next
         self._calib_due = True
-        self._last_capture_ns = time.monotonic_ns()
+        self._last_capture_ns = timebase.now_ns()
 
     def _stop(self) -> None:
         k4a, cam = self._k4a, self._cam
@@ -511,9 +511,9 @@ class AzureKinect(Device):
             raise DeviceInitError(self.name, "cannot reconnect a camera that was never opened")
         self._stop()
         self._start()
-        deadline = time.monotonic() + self.settings.stall_timeout_s
-        while time.monotonic() < deadline:
-            got = self._read_capture(min(0.2, max(0.0, deadline - time.monotonic())))
+        deadline = timebase.monotonic() + self.settings.stall_timeout_s
+        while timebase.monotonic() < deadline:
+            got = self._read_capture(min(0.2, max(0.0, deadline - timebase.monotonic())))
             if got:
                 self._hold(got)
                 return
@@ -527,7 +527,7 @@ class AzureKinect(Device):
         got = self._read_capture(timeout_s)
         if got:
             return got
-        silent_s = (time.monotonic_ns() - self._last_capture_ns) / 1e9
+        silent_s = (timebase.now_ns() - self._last_capture_ns) / 1e9
         if silent_s > self.settings.stall_timeout_s:
             raise DeviceDisconnectedError(
                 self.name, f"no capture from the camera for {silent_s:.1f} s (it stopped "
@@ -546,7 +546,7 @@ class AzureKinect(Device):
             raise DeviceDisconnectedError(
                 self.name, f"the camera stopped delivering: {err}", setting="url",
                 fix="Check the USB 3 cable and power; touchrig restarts the cameras") from err
-        self._last_capture_ns = time.monotonic_ns()
+        self._last_capture_ns = timebase.now_ns()
         return self._samples(cap)
 
     def _samples(self, cap: Any) -> list[Sample]:
@@ -602,8 +602,8 @@ class AzureKinect(Device):
         return seq
 
     def _host_ns(self, system_ns: int) -> int:
-        """The SDK's host timestamp on ``time.monotonic_ns()``, or the arrival time."""
-        now = time.monotonic_ns()
+        """The SDK's host timestamp on ``timebase.now_ns()``, or the arrival time."""
+        now = timebase.now_ns()
         if system_ns > 0 and self._host_clock_ok:
             host = system_ns + self._perf_offset_ns
             if now - 5_000_000_000 < host <= now + 1_000_000:
@@ -626,9 +626,9 @@ def _depth_size(mode: str) -> tuple[int, int]:
 
 
 def _perf_to_monotonic_ns() -> int:
-    """Offset (ns) from ``time.perf_counter_ns()`` to ``time.monotonic_ns()`` (0 on Linux,
+    """Offset (ns) from ``timebase.perf_counter_ns()`` to ``timebase.now_ns()`` (0 on Linux,
     where both read CLOCK_MONOTONIC)."""
-    a = time.monotonic_ns()
-    p = time.perf_counter_ns()
-    b = time.monotonic_ns()
+    a = timebase.now_ns()
+    p = timebase.perf_counter_ns()
+    b = timebase.now_ns()
     return (a + b) // 2 - p

@@ -39,7 +39,6 @@ import json
 import logging
 import select
 import socket
-import time
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, Literal
@@ -48,6 +47,7 @@ from urllib.parse import parse_qs, urlsplit
 import numpy as np
 from pydantic import Field
 
+from devices import timebase
 from devices.base import Device, DeviceSettings, Sample, StreamSpec
 from devices.errors import (
     DeviceDisconnectedError,
@@ -297,10 +297,10 @@ class TactArray(Device):
         self._parser.pop_defects()
         self._reset_sequence()
         garbage0 = self._parser.garbage_bytes
-        deadline = time.monotonic() + self.settings.first_frame_timeout_s
+        deadline = timebase.monotonic() + self.settings.first_frame_timeout_s
         heard = b""  # the first bytes that arrived, to say what spoke (issue 13)
         n_heard = 0
-        while time.monotonic() < deadline:
+        while timebase.monotonic() < deadline:
             data = self.transport.read(1 << 20, 0.05)
             if data:
                 heard = heard or data[:24]
@@ -449,7 +449,7 @@ class TactArray(Device):
     def pop_events(self) -> list[dict[str, Any]]:
         """Defect reports due (``mat_defect`` events): the first of each kind at once, then
         at most one per ``defect_report_interval_s`` with the count since the last one."""
-        now = time.monotonic()
+        now = timebase.monotonic()
         out, self._events = self._events, []
         for kind, n in list(self._unreported.items()):
             if not n:

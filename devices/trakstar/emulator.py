@@ -37,24 +37,25 @@ the pyusb device methods :class:`devices.transport.UsbTransport` calls (bulk OUT
 from __future__ import annotations
 
 import array
-import contextlib
 import errno
 import logging
 import math
-import termios
 import threading
-import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from pydantic import Field
 from scipy.spatial.transform import Rotation
 
+from devices import timebase
 from devices.emulator import Emulator, EmulatorOptions
 from devices.trakstar import protocol as p
+
+if TYPE_CHECKING:
+    from devices.sim.scene import Scene
 
 log = logging.getLogger(__name__)
 
@@ -153,7 +154,7 @@ class BirdEngine:
         The rig's name of the device (clock registry).
     """
 
-    def __init__(self, options: TrakStarOptions, scene: Any, device: str) -> None:
+    def __init__(self, options: TrakStarOptions, scene: Scene, device: str) -> None:
         from devices.sim.clocks import device_seed
 
         self.o = options
@@ -175,10 +176,8 @@ class BirdEngine:
         self._next_burst = 0.0
         if options.drift_ppm is not None:
             self.drift_ppm = float(options.drift_ppm)
-        elif hasattr(scene, "default_clock"):
-            self.drift_ppm = float(scene.default_clock(device).drift_ppm)
         else:
-            self.drift_ppm = 0.0
+            self.drift_ppm = float(scene.default_clock(device).drift_ppm)
         q_tx = p.angles_to_quaternion_xyzw(options.tx_azimuth_deg, options.tx_elevation_deg,
                                            options.tx_roll_deg)
         #: Transmitter orientation in the arm frame (x, y, z, w) and its origin, mm.
@@ -263,7 +262,7 @@ class BirdEngine:
         return st.t0 + (k / self.rate_hz) / (1.0 + self.drift_ppm * 1e-6)
 
     def _scene_time(self, st: _Stream, k: int) -> float:
-        speed = float(getattr(getattr(self.scene, "clock", None), "speed", 1.0))
+        speed = self.scene.speed
         return st.scene_t0 + speed * (k / self.rate_hz) / (1.0 + self.drift_ppm * 1e-6)
 
     def _run_stream(self, now: float) -> None:
@@ -315,16 +314,15 @@ class BirdEngine:
 
         scene_t0 = float(self.scene.now())
         self.stream = _Stream(sensors, self.group and len(sensors) > 1, now, scene_t0)
-        if hasattr(self.scene, "register_clock"):
-            # device time (measurement index / nominal rate) against scene time
-            speed = float(getattr(getattr(self.scene, "clock", None), "speed", 1.0))
-            rate = (1.0 + self.drift_ppm * 1e-6) / speed
-            self.scene.register_clock(
-                self.device, DeviceClock(-rate * scene_t0, (rate - 1.0) * 1e6),
-                Delivery(latency_ms=0.0, burst_ms=(self.o.burst_min_ms, self.o.burst_max_ms)),
-                rate_hz=self.rate_hz, sensors=list(sensors),
-                byte_drop_prob=self.o.drop_byte_prob,
-                byte_corrupt_prob=self.o.corrupt_byte_prob)
+        # device time (measurement index / nominal rate) against scene time
+        speed = self.scene.speed
+        rate = (1.0 + self.drift_ppm * 1e-6) / speed
+        self.scene.register_clock(
+            self.device, DeviceClock(-rate * scene_t0, (rate - 1.0) * 1e6),
+            Delivery(latency_ms=0.0, burst_ms=(self.o.burst_min_ms, self.o.burst_max_ms)),
+            rate_hz=self.rate_hz, sensors=list(sensors),
+            drop_byte_prob=self.o.drop_byte_prob,
+            corrupt_byte_prob=self.o.corrupt_byte_prob)
 
     # -- commands ------------------------------------------------------------------------
 
@@ -461,7 +459,7 @@ def _rotvec_quaternion(v: np.ndarray) -> tuple[float, float, float, float]:
     return (x * k, y * k, z * k, math.cos(angle / 2.0))
 
 
-def _scene_for(sim: Any, seed: int) -> Any:
+def _scene_for(sim: Scene | None, seed: int) -> Scene:
     if sim is not None:
         return sim
     from devices.sim.scene import Scene
@@ -489,11 +487,8 @@ class TrakStarEmulator(Emulator):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self.scene = _scene_for(self.sim, self.options.seed)
+        self.scene = self.own_scene()
         self.engine: BirdEngine | None = None
-        self._speed: int | None = None
-        with contextlib.suppress(AttributeError):
-            self._speed = getattr(termios, f"B{self.options.baudrate}")
 
     @classmethod
     def usb_stand_in(cls, options: Any = None, *, sim: Any = None,
@@ -502,15 +497,10 @@ class TrakStarEmulator(Emulator):
         transport offers it)."""
         return UsbStandIn(options, sim=sim, device=device or cls.plugin)
 
-    def _line_ok(self, fd: int) -> bool:
-        """Whether the host opened the pty at the unit's line speed."""
-        if self.options.link != "pty" or self._speed is None:
-            return True
-        try:
-            attrs = termios.tcgetattr(fd)
-        except (termios.error, OSError):
-            return True
-        return bool(attrs[4] == self._speed)
+    def _line_ok(self, link: Any) -> bool:
+        """Whether the host opened the line at the unit's line speed."""
+        baud = link.host_baudrate()
+        return baud is None or baud == self.options.baudrate
 
     def serve(self) -> None:
         link = self.link
@@ -518,12 +508,12 @@ class TrakStarEmulator(Emulator):
         engine = BirdEngine(self.options, self.scene, self.device)
         self.engine = engine
         while not self.stopping.is_set():
-            now = time.monotonic()
+            now = timebase.monotonic()
             wait = min(0.05, max(0.0, engine.next_event_s(now) - now))
             data = link.read(4096, wait)
-            now = time.monotonic()
+            now = timebase.monotonic()
             if data:
-                if self._line_ok(link.fd):
+                if self._line_ok(link):
                     engine.receive(data, now)
                 else:
                     engine.framing_errors(len(data))
@@ -605,7 +595,7 @@ class UsbStandIn:
             raise _usb_error(f"endpoint 0x{endpoint:02x} is not bulk OUT 0x02", errno.EPIPE)
         payload = bytes(data)
         with self._lock:
-            self.engine.receive(payload, time.monotonic())
+            self.engine.receive(payload, timebase.monotonic())
         return len(payload)
 
     def read(self, endpoint: int, size_or_buffer: Any, timeout: int | None = None) -> Any:
@@ -615,9 +605,9 @@ class UsbStandIn:
         if endpoint != self.EP_IN:
             raise _usb_error(f"endpoint 0x{endpoint:02x} is not bulk IN 0x86", errno.EPIPE)
         size = size_or_buffer if isinstance(size_or_buffer, int) else len(size_or_buffer)
-        deadline = time.monotonic() + (timeout if timeout is not None else 1000) / 1000.0
+        deadline = timebase.monotonic() + (timeout if timeout is not None else 1000) / 1000.0
         while True:
-            now = time.monotonic()
+            now = timebase.monotonic()
             with self._lock:
                 self._inbox += self.engine.pump(now)
                 if self._inbox:
@@ -629,7 +619,7 @@ class UsbStandIn:
                 import usb.core
 
                 raise usb.core.USBTimeoutError("Operation timed out", errno=errno.ETIMEDOUT)
-            time.sleep(max(0.0005, min(deadline, wake) - now))
+            timebase.sleep(max(0.0005, min(deadline, wake) - now))
             self._check()
 
     # the cable
