@@ -14,7 +14,7 @@ the calling thread between :meth:`~acquire.recorder.Recorder.start` and
 5. stop on the end of the protocol, ``duration_s``, Ctrl-C or a store failure, and finalize.
 
 The session knows no simulation: a simulated rig's scene is built by
-:func:`acquire.simulation.scene_for` and handed to the devices and to the trial runner as a
+:func:`acquire.scenes.scene_for` and handed to the devices and to the trial runner as a
 listener. Whether the session runs on real time or on a virtual clock is the time base's
 business (:mod:`devices.timebase`; ``touchrig simulate``).
 """
@@ -35,6 +35,7 @@ from acquire.recorder import (
     StreamStatus,
     resolve_output,
 )
+from acquire.scenes import scene_for
 from acquire.trialrunner import NoStopRuleError, Operator, TrialRunner
 from devices.base import Device
 from devices.cues import Paced, TrialListener
@@ -62,7 +63,7 @@ class Session(Recorder):
         Answers cues when not ``auto``.
     sim
         Context handed to the devices (a simulated rig's scene); built from the rig's
-        ``scene`` section by :func:`acquire.simulation.scene_for` when None. A context that
+        ``scene`` section by :func:`acquire.scenes.scene_for` when None. A context that
         is a :class:`~devices.cues.TrialListener` is told about the trials.
     listeners
         More trial listeners.
@@ -86,8 +87,6 @@ class Session(Recorder):
         path: Path | None = None,
     ) -> None:
         if sim is None:
-            from acquire.simulation import scene_for
-
             sim = scene_for(rig)
         super().__init__(rig, out_dir=out_dir, sim=sim, devices=devices, path=path)
         self.duration_s = duration_s

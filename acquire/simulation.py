@@ -19,43 +19,17 @@ import logging
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
 from acquire.config import LoadedRig
 from acquire.recorder import SessionError, SessionResult
+from acquire.scenes import simulated_devices
 from devices import timebase
 from devices.base import Device
-from devices.registry import get_plugin
 from devices.timebase import SimulationStalledError, VirtualTime
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SimulationRun", "scene_for", "simulate", "simulated_devices",
-           "unsimulated_devices"]
-
-
-def simulated_devices(rig: LoadedRig) -> list[str]:
-    """Names of the rig's devices served by the scene: a ``sim://`` URL, given or the
-    plugin's default (the ``truth`` device's is ``sim://truth``)."""
-    out = []
-    for d in rig.config.devices:
-        try:
-            default = get_plugin(d.plugin).default_url
-        except LookupError:  # the session reports an unknown plugin when it builds devices
-            default = None
-        url = d.url or default or ""
-        if url.startswith("sim://"):
-            out.append(d.name)
-    return out
-
-
-def scene_for(rig: LoadedRig) -> Any:
-    """The virtual scene of a rig with a ``scene`` section (None otherwise)."""
-    if rig.config.scene is None:
-        return None
-    from devices.sim.scene import Scene
-
-    return Scene.from_config(rig.config.scene.model_dump(), devices=simulated_devices(rig))
+__all__ = ["SimulationRun", "simulate", "unsimulated_devices"]
 
 
 @dataclass

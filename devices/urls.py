@@ -21,6 +21,9 @@ URL grammar (each scheme refuses options it does not know, listing the ones it a
 ``udp://BIND_HOST:PORT?rcvbuf_bytes=1048576``
     A UDP socket listening for datagrams (network bridges that send, such as the
     ``tactarray`` bridge), opened by the plugin.
+``mem://NAME``
+    The driver's end of an emulator's in-memory link (:mod:`devices.memlink`), which
+    ``sim://`` hands out on a virtual time base (``touchrig simulate``).
 
 Opening a URL is :mod:`devices.transport`'s job; this module only splits and checks them, so
 that every layer (config checks, the device factory, drivers, replay) can parse a URL without
@@ -62,6 +65,7 @@ SCHEMES: dict[str, set[str] | None] = {
     "replay": _REPLAY_OPTIONS,
     "can": None,  # can://INTERFACE/CHANNEL?...: checked by parse_can_url (errors name the device)
     "udp": {"rcvbuf_bytes"},  # udp://BIND_HOST:PORT: datagram bridges, opened by the plugin
+    "mem": set(),  # mem://NAME: an emulator's in-memory link (devices.memlink, virtual time)
 }
 
 _BARE_PATH = re.compile(r"^(/|\./|\.\./|COM\d+$|\\\\\.\\)")

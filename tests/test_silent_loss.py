@@ -53,7 +53,7 @@ def test_a_stalled_recorder_declares_what_the_overrun_lost(env: dict[str, str],
                                                            tmp_path: Path) -> None:
     emu = subprocess.Popen(
         [sys.executable, "-m", "devices.ild1402.emulator",
-         "seed=3&pattern=counter&rx_buffer_bytes=2048&boot_ms=0&burst_ms=4&drift_ppm=30"],
+         "seed=3&pattern=counter&rx_buffer_bytes=2048&boot_ms=0&burst_max_ms=4&drift_ppm=30"],
         cwd=REPO, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
     rec = None
     try:

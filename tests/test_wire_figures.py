@@ -70,7 +70,7 @@ def _ild_manual_mm(dv: int) -> float | None:
 
 
 def test_ild1402_distances_are_the_manuals_formula_of_the_bytes_on_the_line() -> None:
-    dev = get_plugin("ild1402")("laser", "sim://ild1402?seed=2&boot_ms=0&burst_ms=4", {})
+    dev = get_plugin("ild1402")("laser", "sim://ild1402?seed=2&boot_ms=0&burst_max_ms=4", {})
     with dev:
         em = dev.transport.emulator
         dev.start()

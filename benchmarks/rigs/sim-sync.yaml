@@ -16,11 +16,11 @@ devices:
     settings: {rate_hz: 240}
   - name: laser
     plugin: ild1402
-    url: sim://ild1402?seed=5&drift_ppm=-50&burst_ms=16
+    url: sim://ild1402?seed=5&drift_ppm=-50&burst_max_ms=16
     settings: {rate_hz: 1500}
   - name: sig
     plugin: sim-signal
-    url: sim://sim-signal?seed=5&drift_ppm=50&burst_ms=8&drop_prob=0.001
+    url: sim://sim-signal?seed=5&drift_ppm=50&burst_max_ms=8&drop_prob=0.001
     settings: {rate_hz: 1500, channels: 3, frame_rate_hz: 30, frame_width: 160, frame_height: 120}
   - name: mat
     plugin: tactarray
