@@ -431,6 +431,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CSV layout field (header_rows=1, time_column=1, ...); repeatable")
     p.set_defaults(func=cmd_import_mat)
 
+    from processing.report.cli import add_parser as add_report
+
+    add_report(sub)
+
     p = sub.add_parser("demo", help="record a short simulated session and describe it")
     p.add_argument("--out", default="sessions", help="output folder (default: sessions)")
     p.add_argument("--duration", type=float, default=None,

@@ -159,8 +159,12 @@ class ValidationConfig(_Strict):
     reference: str
     #: Device (rig name) whose measurement is scored.
     measured: str
-    #: The attribute compared (``velocity``, ``area``, ``depth``...).
+    #: The attribute compared (``velocity``, ``area``, ``depth``, ``force``); made from the
+    #: devices' kinds by processing when left out.
     quantity: str | None = None
+    #: Largest acceptable mean absolute error, in the quantity's unit (mm/s, mm^2, mm); the
+    #: report says whether the measured device is within it. None: no tolerance declared.
+    tolerance: float | None = Field(None, gt=0)
     #: Stage options for processing.
     options: dict[str, Any] = Field(default_factory=dict)
 
