@@ -222,6 +222,10 @@ def _stats(reference: FloatArray, measured: FloatArray, mode: str) -> dict[str, 
     return {k: _clean(v) for k, v in out.items()}
 
 
+_STAT_KEYS = ("n", "mae", "rmse", "bias", "loa_low", "loa_high", "pearson_r", "spearman_r",
+              "mean_reference", "mean_measured")
+
+
 def _clean(v: Any) -> Any:
     """NaN and inf become None (JSON has neither; a report never shows a made-up number)."""
     if isinstance(v, float | np.floating):
@@ -542,8 +546,13 @@ def _fill(res: AttributeResult, g: _Grid, trials: Sequence[Trial], attr: str, us
     res.overall["contact_from"] = g.contact_from
     by_trial = {t.trial: t for t in trials}
     keys = [(by_trial[int(k)].gesture, by_trial[int(k)].level) for k in res.trial]
-    for gk in dict.fromkeys(keys):
+    for gk in dict.fromkeys([(t.gesture, t.level) for t in trials]):
         sel = np.array([k == gk for k in keys])
+        if not sel.any():  # said so, with no number
+            res.per_group.append({"gesture": gk[0], "level": gk[1], "n": 0,
+                                  **dict.fromkeys(k for k in _STAT_KEYS if k != "n"),
+                                  "problem": "no contact samples of both devices"})
+            continue
         res.per_group.append({"gesture": gk[0], "level": gk[1],
                               **_stats(res.reference[sel], res.measured[sel], res.mode)})
     group_by = "level" if res.spec.quantity == "depth" else "gesture"

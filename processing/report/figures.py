@@ -81,7 +81,7 @@ def timeseries_figure(res: AttributeResult, trials: dict[int, tuple[str, str]]) 
 def _groups(res: AttributeResult) -> tuple[str, list[str]]:
     by = res.tests[0]["between"] if res.tests else (
         "level" if res.spec.quantity == "depth" else "gesture")
-    names = list(dict.fromkeys(g[by] for g in res.per_group))
+    names = list(dict.fromkeys(g[by] for g in res.per_group if g.get("n")))
     return by, names
 
 
