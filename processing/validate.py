@@ -207,7 +207,7 @@ def _guess_quantity(ref_kind: str, meas_kind: str) -> str:
 
 
 def _stats(reference: FloatArray, measured: FloatArray, mode: str) -> dict[str, Any]:
-    from processing._tmp_session import agreement  # TEMPORARY: processing.metrics
+    from processing.metrics import agreement
 
     a = agreement(reference, measured)
     out: dict[str, Any] = {"n": int(a.n), "mae": a.mae, "rmse": a.rmse, "bias": a.bias,
@@ -247,7 +247,7 @@ def stars(p: float | None) -> str:
 
 def _tests(values: FloatArray, groups: Sequence[str]) -> list[dict[str, Any]]:
     """Mann-Whitney U between consecutive groups of the measured values (paper Figs 6-8 D)."""
-    from processing._tmp_session import mann_whitney  # TEMPORARY: processing.metrics
+    from processing.metrics import mann_whitney
 
     names = list(dict.fromkeys(groups))
     g = np.asarray(groups, dtype=object)
@@ -287,7 +287,7 @@ def _rate(t_ns: NDArray[np.int64]) -> float:
 
 
 def _onto(m: Measurement, t_ref_ns: NDArray[np.int64], *, gap_s: float) -> dict[str, FloatArray]:
-    from processing._tmp_session import resample  # TEMPORARY: processing.resample
+    from processing.resample import resample
 
     if len(m.t_ns) < 2:
         return {k: np.full(len(t_ref_ns), np.nan) for k in m.values}
@@ -302,7 +302,7 @@ def _onto(m: Measurement, t_ref_ns: NDArray[np.int64], *, gap_s: float) -> dict[
 
 def _contact_onto(m: Measurement, t_ref_ns: NDArray[np.int64], gap_s: float) \
         -> NDArray[np.bool_]:
-    from processing._tmp_session import resample  # TEMPORARY: processing.resample
+    from processing.resample import resample
 
     assert m.contact is not None
     c = resample(m.t_ns, m.contact.astype(float), t_ref_ns, kind="nearest", antialias=False,
@@ -334,7 +334,8 @@ def _grid(ref: Measurement, meas: Measurement, extra_contact: Sequence[Measureme
 
 def _zero_reference(laser: Measurement, trials: Sequence[Trial], onsets_ns: NDArray[np.int64],
                     ) -> tuple[FloatArray, list[str]]:
-    """Laser depth: distance minus its value at the first contact onset of each trial."""
+    """Laser depth (mm): distance minus its value at the first contact onset of each trial,
+    floored at 0 (above the zero-contact level the hand is in the air)."""
     dist = laser.values["distance_mm"]
     depth = np.full(len(dist), np.nan)
     notes = []
@@ -350,7 +351,8 @@ def _zero_reference(laser: Measurement, trials: Sequence[Trial], onsets_ns: NDAr
         if not ok.any():
             notes.append(f"trial {tr.trial}: no valid laser value at the contact onset")
             continue
-        depth[inside] = dist[inside] - float(np.median(dist[ok]))
+        # above the zero-contact level the hand is in the air: no indentation (0, not < 0)
+        depth[inside] = np.maximum(dist[inside] - float(np.median(dist[ok])), 0.0)
     return depth, notes
 
 

@@ -83,7 +83,7 @@ def verdict(row: Mapping[str, Any]) -> str:
 
 
 def _open(path: Path) -> Any:
-    from processing._tmp_session import open_session  # TEMPORARY: processing.load
+    from processing.session import open_session
 
     return open_session(path)
 
@@ -103,12 +103,11 @@ def _rig(session: Any) -> dict[str, Any]:
 
 def _sync(session_path: Path, session: Any) -> dict[str, Any]:
     """Synchronisation figures as ``touchrig sync --json`` gives them."""
-    summary = getattr(session, "summary", None)
-    streams = []
-    if summary is not None:
-        for st in summary.streams:
-            streams.append({"topic": st.topic, "dropped": st.dropped, "count": st.count,
-                            "rate_hz": st.rate_hz, "nominal_rate_hz": st.nominal_rate_hz})
+    from processing.load import scan
+
+    streams = [{"topic": st.topic, "dropped": st.dropped, "count": st.count,
+                "rate_hz": st.rate_hz, "nominal_rate_hz": st.nominal_rate_hz}
+               for st in scan(session_path).streams]
     return {"streams": streams, "note": "clock refit not available (processing.sync)"}
 
 
@@ -418,12 +417,12 @@ def _json(o: Any) -> Any:
 
 def _metadata(path: Path, session: Any, rig: Mapping[str, Any], kinds: Mapping[str, str],
               trials: list[V.Trial], version: str) -> dict[str, Any]:
-    from devices.sessionfile import MD_TOUCHRIG
+    from devices.sessionfile import EV_SESSION_START, EV_SESSION_STOP, MD_TOUCHRIG
 
     md = session.metadata.get(MD_TOUCHRIG, {})
-    summary = getattr(session, "summary", None)
-    start = getattr(summary, "start_ns", None)
-    end = getattr(summary, "end_ns", None)
+    times = {e["kind"]: int(e["time_ns"]) for e in session.events
+             if e["kind"] in {EV_SESSION_START, EV_SESSION_STOP}}
+    start, end = times.get(EV_SESSION_START), times.get(EV_SESSION_STOP)
     return {
         "software": {"name": "touchrig", "version": version, "python": platform.python_version(),
                      "platform": platform.platform(), "host": socket.gethostname()},
@@ -434,5 +433,5 @@ def _metadata(path: Path, session: Any, rig: Mapping[str, Any], kinds: Mapping[s
                     "time_base": md.get("time_base", ""), "start_ns": start, "end_ns": end,
                     "duration_s": (end - start) / 1e9 if start and end else None,
                     "trials": len(trials), "devices": dict(kinds),
-                    "finalized": getattr(summary, "finalized", None)},
+                    "finalized": getattr(session, "finalized", None)},
     }
