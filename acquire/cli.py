@@ -375,8 +375,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
         for r in [HEADER, *rows]:
             print("  " + "  ".join(c.rjust(w) if i != 1 else c.ljust(w)
                                    for i, (c, w) in enumerate(zip(r, widths, strict=True))))
-    print(path)
-    return code
+    from processing.report.cli import default_out, main_report
+
+    print(f"\nValidation report of {path.name}:", file=sys.stderr)
+    rc = main_report(argparse.Namespace(session=str(path), contact=None,
+                                        out=str(default_out(path)), json=False))
+    return code or rc
 
 
 # -- main -----------------------------------------------------------------------------------

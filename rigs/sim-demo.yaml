@@ -29,5 +29,8 @@ protocol:
     - {gesture: press, label: "Single-finger pressing", params: {fingers: single}, level: high, duration_s: 4}
     - {gesture: hold, level: medium, duration_s: 4}
     - {gesture: shake, label: "Shaking, irregular", duration_s: 4}
+# what `touchrig report` (and the end of `touchrig demo`) compares; tolerance: the largest
+# acceptable mean absolute error, in the quantity's unit (mm/s, mm)
 validation:
-  - {name: velocity, reference: truth, measured: truth, quantity: velocity}
+  - {name: em-velocity, reference: truth, measured: em, quantity: velocity, tolerance: 15}
+  - {name: laser-depth, reference: truth, measured: laser, quantity: depth, tolerance: 1.0}
