@@ -1,8 +1,10 @@
 """The ``touchrig`` command line.
 
-Commands: ``devices``, ``check``, ``record``, ``info``, ``recover``, ``demo``. Exit codes: 0
-success; 1 the session was recorded but a device failed; 2 bad input (invalid rig, unwritable
-folder, unknown file); 3 the session file could not be written (disk full); 130 interrupted.
+Commands: ``devices``, ``check``, ``record``, ``info``, ``recover``, ``import``, ``import-mat``,
+``report``, ``demo`` (which ends with the report of its session, its path printed last).
+Exit codes: 0 success; 1 the session was recorded but a device failed; 2 bad input (invalid
+rig, unwritable folder, unknown file); 3 the session file could not be written (disk full);
+130 interrupted.
 """
 
 from __future__ import annotations
@@ -377,6 +379,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                                    for i, (c, w) in enumerate(zip(r, widths, strict=True))))
     from processing.report.cli import default_out, main_report
 
+    print(path)
     print(f"\nValidation report of {path.name}:", file=sys.stderr)
     rc = main_report(argparse.Namespace(session=str(path), contact=None,
                                         out=str(default_out(path)), json=False))

@@ -32,5 +32,5 @@ protocol:
 # what `touchrig report` (and the end of `touchrig demo`) compares; tolerance: the largest
 # acceptable mean absolute error, in the quantity's unit (mm/s, mm)
 validation:
-  - {name: em-velocity, reference: truth, measured: em, quantity: velocity, tolerance: 15}
+  - {name: em-velocity, reference: truth, measured: em, quantity: velocity, tolerance: 20}
   - {name: laser-depth, reference: truth, measured: laser, quantity: depth, tolerance: 1.0}

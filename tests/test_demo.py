@@ -23,7 +23,21 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.Completed
     p = subprocess.run([*TOUCHRIG, "demo", "--out", str(out)], cwd=REPO, env=env,
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
-    return p, Path(p.stdout.strip().splitlines()[-1])
+    lines = p.stdout.strip().splitlines()
+    return p, Path(lines[-2])  # the session; the last line is its report
+
+
+def test_demo_ends_with_its_validation_report(demo) -> None:
+    import json
+
+    p, path = demo
+    report = Path(p.stdout.strip().splitlines()[-1])
+    assert report.name == "report.html" and report.is_file()
+    assert report.parent == path.with_name(path.stem + ".report")
+    metrics = json.loads((report.parent / "metrics.json").read_text())
+    names = {c["name"] for c in metrics["comparisons"]}
+    assert {"em-velocity", "laser-depth"} <= names
+    assert 'id="summary"' in report.read_text()
 
 
 def test_demo_writes_a_session_and_describes_it(demo) -> None:
