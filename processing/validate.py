@@ -756,8 +756,8 @@ def camera_measurement(contact: Any, dev: str) -> Measurement | None:
 
 
 def measurements(session: Any, kinds: Mapping[str, str], *, contact: Any = None,
-                 options: Mapping[str, Mapping[str, Any]] | None = None) \
-        -> dict[str, Measurement]:
+                 options: Mapping[str, Mapping[str, Any]] | None = None,
+                 refit: Mapping[str, Any] | None = None) -> dict[str, Measurement]:
     """Every device's measurement that the comparisons can use, by device name.
 
     Parameters
@@ -770,8 +770,12 @@ def measurements(session: Any, kinds: Mapping[str, str], *, contact: Any = None,
         The opened contact-attributes file of the session's camera, if any.
     options
         Per device, extraction options (``smooth_s`` for the EM tracker, ``truth_depth``).
+    refit
+        Topic -> refitted session times (ns) of every sample (:func:`processing.sync.
+        sync_session`'s ``t_fit_ns``), used instead of the recorded timestamps.
     """
     options = options or {}
+    session = _Refitted(session, refit or {})
     out: dict[str, Measurement] = {}
     for dev, kind in kinds.items():
         opts = options.get(dev, {})
@@ -789,6 +793,22 @@ def measurements(session: Any, kinds: Mapping[str, str], *, contact: Any = None,
         if m is not None:
             out[dev] = m
     return out
+
+
+class _Refitted:
+    """A session whose streams carry the offline refit's times in ``t_ns``."""
+
+    def __init__(self, session: Any, refit: Mapping[str, Any]) -> None:
+        self._s, self._refit = session, refit
+        self.topics = session.topics
+        self.metadata = session.metadata
+
+    def stream(self, topic: str) -> Any:
+        s = self._s.stream(topic)
+        t = self._refit.get(topic)
+        if t is not None and len(t) == len(s.t_ns):
+            s.t_ns = np.round(np.asarray(t)).astype(np.int64)
+        return s
 
 
 def trials_of(session: Any) -> list[Trial]:

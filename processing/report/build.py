@@ -101,14 +101,20 @@ def _rig(session: Any) -> dict[str, Any]:
         return {}
 
 
-def _sync(session_path: Path, session: Any) -> dict[str, Any]:
-    """Synchronisation figures as ``touchrig sync --json`` gives them."""
-    from processing.load import scan
+def _sync(session: Any, notes: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Synchronisation figures as ``touchrig sync --json`` gives them, and the refitted
+    session times of each device stream (topic -> ns) that the comparisons use."""
+    from processing.sync import sync_session
 
-    streams = [{"topic": st.topic, "dropped": st.dropped, "count": st.count,
-                "rate_hz": st.rate_hz, "nominal_rate_hz": st.nominal_rate_hz}
-               for st in scan(session_path).streams]
-    return {"streams": streams, "note": "clock refit not available (processing.sync)"}
+    try:
+        r = sync_session(session)
+    except Exception as err:  # a report of what can be compared beats no report
+        log.warning("clock refit failed: %s", err)
+        notes.append(f"the offline clock refit failed ({type(err).__name__}: {err}); the "
+                     "recorded timestamps are used as they are")
+        return {"streams": [], "error": str(err)}, {}
+    refit = {st.topic: st.t_fit_ns for st in r.streams if len(st.t_fit_ns) == st.n}
+    return r.as_dict(), refit
 
 
 def _contact(session_path: Path, session: Any, kinds: Mapping[str, str],
@@ -210,8 +216,13 @@ def _trial_table(rep: Report, trials: list[V.Trial], t0_ns: int,
 
 def _sync_section(rep: Report, sync: dict[str, Any]) -> None:
     sec = rep.section("sync", "Synchronization quality")
-    if sync.get("note"):
-        rep.add_text(sec, sync["note"], cls="note")
+    if sync.get("error"):
+        rep.add_text(sec, f"The clock refit failed: {sync['error']}", cls="problem")
+    else:
+        rep.add_text(sec, "Each device stream's clock refitted offline over the whole session "
+                     "(lower envelope of arrival against device time); the comparisons use "
+                     "the refitted times. In a simulated session the sync error is the "
+                     "refitted time against the true one (/truth/clock).", cls="note")
     keys = [("segments", "segments"), ("offset_ms", "offset (ms)"),
             ("drift_ppm", "drift (ppm)"), ("residual_ms_rms", "residual RMS (ms)"),
             ("sync_error_ms_rms", "sync error RMS (ms)"),
@@ -224,6 +235,9 @@ def _sync_section(rep: Report, sync: dict[str, Any]) -> None:
             if isinstance(v, list):
                 v = len(v)
             cells.append(Cell.of(v, f"sync.{st['topic']}.{k}"))
+        if st.get("drops"):
+            lost = sum(d["seconds"] for d in st["drops"])
+            cells[-1] = Cell(f"{st['dropped']} in {len(st['drops'])} gaps ({fmt(lost)} s)")
         rows.append(Row(cells))
     rep.add_table(sec, ["stream", *(h for _, h in keys)], rows, id_="sync-table")
     fig = F.sync_figure(sync.get("streams", []))
@@ -322,14 +336,14 @@ def _analyse(session_path: Path, contact_path: Path | None, timer: _Timer,
         for d in (s.reference, s.measured):
             dev_opts.setdefault(d, {}).update(s.options)
     say(f"{len(specs)} comparisons, {len(trials)} trials")
+    with timer("sync"):
+        sync, refit = _sync(session, notes)
     with timer("read"):
-        ms = V.measurements(session, kinds, contact=contact, options=dev_opts)
+        ms = V.measurements(session, kinds, contact=contact, options=dev_opts, refit=refit)
     for m in ms.values():
         notes += m.notes
     with timer("validate"):
         results = V.validate(specs, ms, trials)
-    with timer("sync"):
-        sync = _sync(session_path, session)
     meta = _metadata(session_path, session, rig, kinds, trials, version)
     return _Analysis(session, meta, trials, results, sync, contact_from, notes)
 
