@@ -371,7 +371,8 @@ def _onsets(m: Measurement, grid_contact: NDArray[np.bool_] | None = None,
 
 
 def compare(spec: ComparisonSpec, measurements: Mapping[str, Measurement],
-            trials: Sequence[Trial]) -> list[AttributeResult]:
+            trials: Sequence[Trial], missing: Mapping[str, str] | None = None,
+            ) -> list[AttributeResult]:
     """Compare ``spec.measured`` with ``spec.reference``, one result per attribute.
 
     Parameters
@@ -383,6 +384,8 @@ def compare(spec: ComparisonSpec, measurements: Mapping[str, Measurement],
         result).
     trials
         The session's trials; samples outside every trial are not compared.
+    missing
+        Why a device has no measurement (said in the result), by device name.
     """
     q = spec.quantity
     mode = "agreement"
@@ -405,6 +408,9 @@ def compare(spec: ComparisonSpec, measurements: Mapping[str, Measurement],
     for role, dev, m in (("reference", spec.reference, ref), ("measured", spec.measured, meas)):
         if m is None:
             have = ", ".join(sorted(measurements)) or "none"
+            if (missing or {}).get(dev):
+                return fail("missing_device", f"no data of the {role} device '{dev}': "
+                            f"{(missing or {})[dev]}")
             return fail("missing_device", f"the session has no data of the {role} device "
                         f"'{dev}' (devices with data: {have})")
         if len(m.t_ns) == 0:
@@ -566,11 +572,12 @@ def _fill(res: AttributeResult, g: _Grid, trials: Sequence[Trial], attr: str, us
 
 
 def validate(specs: Sequence[ComparisonSpec], measurements: Mapping[str, Measurement],
-             trials: Sequence[Trial]) -> list[AttributeResult]:
+             trials: Sequence[Trial], missing: Mapping[str, str] | None = None,
+             ) -> list[AttributeResult]:
     """Every comparison, in order; see :func:`compare`."""
     out: list[AttributeResult] = []
     for s in specs:
-        out.extend(compare(s, measurements, trials))
+        out.extend(compare(s, measurements, trials, missing))
     return out
 
 

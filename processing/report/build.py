@@ -342,8 +342,11 @@ def _analyse(session_path: Path, contact_path: Path | None, timer: _Timer,
         ms = V.measurements(session, kinds, contact=contact, options=dev_opts, refit=refit)
     for m in ms.values():
         notes += m.notes
+    missing = {d: "its contact attributes were not computed (" + (
+        "; ".join(n for n in notes if "contact" in n) or "no contact-attributes file") + ")"
+        for d, k in kinds.items() if k == "camera" and d not in ms}
     with timer("validate"):
-        results = V.validate(specs, ms, trials)
+        results = V.validate(specs, ms, trials, missing)
     meta = _metadata(session_path, session, rig, kinds, trials, version)
     return _Analysis(session, meta, trials, results, sync, contact_from, notes)
 

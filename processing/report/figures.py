@@ -22,6 +22,12 @@ def _plt() -> Any:
     return plt
 
 
+def _margins(fig: Any, left_in: float = 0.7) -> None:
+    """Fixed margins in inches (tight_layout would draw every figure twice)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left_in / w, right=1 - 0.15 / w, bottom=0.7 / h, top=1 - 0.3 / h)
+
+
 def _label(res: AttributeResult, which: str) -> str:
     s = res.spec
     dev = s.reference if which == "ref" else s.measured
@@ -74,7 +80,10 @@ def timeseries_figure(res: AttributeResult, trials: dict[int, tuple[str, str]]) 
     fig.legend(handles, [_label(res, "ref"), _label(res, "meas")], loc="upper right",
                fontsize=8, ncol=2)
     fig.suptitle(res.title, fontsize=9, x=0.02, ha="left")
-    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    # fixed margins: tight_layout draws the figure once more (a third of the report's time)
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=0.6 / w, right=1 - 0.5 / w, bottom=0.45 / h, top=1 - 0.55 / h,
+                        wspace=0.25, hspace=0.55)
     return fig
 
 
@@ -126,7 +135,7 @@ def means_figure(res: AttributeResult) -> Any | None:
     ax.tick_params(labelsize=7)
     ax.set_title(f"mean {res.title} per {by}", fontsize=9)
     ax.legend(fontsize=7)
-    fig.tight_layout()
+    _margins(fig)
     return fig
 
 
@@ -153,7 +162,7 @@ def errors_figure(res: AttributeResult) -> Any | None:
     ax.tick_params(labelsize=7)
     ax.set_ylabel(f"{res.spec.measured} - {res.spec.reference} ({res.units})", fontsize=8)
     ax.set_title(f"error of {res.title} per {by}", fontsize=9)
-    fig.tight_layout()
+    _margins(fig)
     return fig
 
 
@@ -175,5 +184,5 @@ def sync_figure(streams: list[dict[str, Any]]) -> Any | None:
     ax.set_yticks(y, names, fontsize=7)
     ax.tick_params(labelsize=7)
     ax.legend(fontsize=7)
-    fig.tight_layout()
+    _margins(fig, left_in=1.6)
     return fig
