@@ -418,14 +418,17 @@ def compare(spec: ComparisonSpec, measurements: Mapping[str, Measurement],
     assert ref is not None and meas is not None
     if correlation:
         mat, other = (ref, meas) if ref.kind == "mat" else (meas, ref)
+        if "depth_mm" not in other.values:
+            return fail("not_measured", f"'{other.device}' ({other.kind}) gives no "
+                        "indentation depth to correlate with the mat's force")
         ref = Measurement(mat.device, mat.kind, mat.t_ns, {"depth_mm": mat.values["force_n"]},
                           mat.contact)
         meas = Measurement(other.device, other.kind, other.t_ns,
                            {"depth_mm": other.values["depth_mm"]}, other.contact)
     for role, m in (("reference", ref), ("measured", meas)):
-        missing = [a for a, _ in attrs if a not in m.values and not
-                   (m.kind == "laser" and a == "depth_mm")]
-        if missing:
+        absent = [a for a, _ in attrs if a not in m.values and not
+                  (m.kind == "laser" and a == "depth_mm")]
+        if absent:
             return fail("not_measured", f"the {role} device '{m.device}' ({m.kind}) does not "
                         f"measure {q}")
     if ref.t_ns[-1] < meas.t_ns[0] or meas.t_ns[-1] < ref.t_ns[0]:
