@@ -543,6 +543,13 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: now); the same rig, seed and start give the same messages")
     p.set_defaults(func=cmd_simulate)
 
+    p = sub.add_parser("contact", help="contact attributes of a session's depth camera "
+                       "(writes SESSION.contact.mcap)")
+    from processing.contact.cli import add_arguments, main_contact
+
+    add_arguments(p)
+    p.set_defaults(func=main_contact)
+
     p = sub.add_parser("info", help="summarise a session file")
     p.add_argument("session", help="session .mcap file")
     p.add_argument("--json", action="store_true", help="machine-readable output")
