@@ -488,7 +488,7 @@ def _compare_overlapping(spec: ComparisonSpec, ref: Measurement, meas: Measureme
 
 def _dtw_pairs(a: FloatArray, b: FloatArray, window: int) -> tuple[NDArray[np.intp],
                                                                     NDArray[np.intp]]:
-    from processing._tmp_session import dtw  # TEMPORARY: processing.align
+    from processing.align import dtw
 
     ok_a, ok_b = np.isfinite(a), np.isfinite(b)
     ia, ib = np.flatnonzero(ok_a), np.flatnonzero(ok_b)
@@ -755,11 +755,13 @@ def camera_measurement(contact: Any, dev: str) -> Measurement | None:
     onsets: NDArray[np.int64] | None = None
     if CONTACT_TOUCHES_TOPIC in contact.topics:
         touches = contact.stream(CONTACT_TOUCHES_TOPIC)
-        for name, scale in (("start_ns", 1), ("start_s", 10**9)):
-            got = _get(touches, name)
-            if got is not None and len(got):
-                onsets = np.sort(np.round(got.astype(float) * scale).astype(np.int64))
-                break
+        start_s = _get(touches, "start_s")
+        frame_s = _get(s, "t_s")
+        if start_s is not None and len(start_s):
+            # touches are on the attributes' t_s; t_ns - t_s maps them onto session time
+            shift = float(np.median(t - frame_s.astype(float) * 1e9)) \
+                if frame_s is not None and n else 0.0
+            onsets = np.sort(np.round(start_s.astype(float) * 1e9 + shift).astype(np.int64))
     return Measurement(dev, "camera", t, vals, contact_flag, onsets, _rate(t),
                        notes=[f"{dev}: {int((~ok).sum())} of {n} frames without attributes"]
                        if (~ok).any() else [])

@@ -118,7 +118,10 @@ def _sync(session: Any, notes: list[str]) -> tuple[dict[str, Any], dict[str, Any
 
 
 def _contact(session_path: Path, session: Any, kinds: Mapping[str, str],
-             contact_path: Path | None, notes: list[str]) -> tuple[Any, str]:
+             contact_path: Path | None, out_dir: Path, notes: list[str]) -> tuple[Any, str]:
+    """The camera's contact attributes: the given file, the one beside the session, or
+    computed now (``touchrig contact``'s defaults) into ``SESSION.contact.mcap`` beside the
+    session (into the report folder when that is not writable)."""
     cameras = [d for d, k in kinds.items() if k == "camera"]
     path = contact_path or contact_path_for(session_path)
     if contact_path is not None or path.is_file():
@@ -127,9 +130,26 @@ def _contact(session_path: Path, session: Any, kinds: Mapping[str, str],
         return _open(path), str(path)
     if not cameras:
         return None, ""
-    notes.append(f"no contact-attributes file ({path.name}) and processing.contact is not "
-                 "available here: the camera's comparisons are not computed")
-    return None, ""
+    from processing.contact.cli import run_contact
+    from processing.contact.hands import BackendError
+    from processing.contact.session import SessionError as ContactError
+
+    if not _writable(path.parent):
+        path = out_dir / path.name
+    try:
+        summary = run_contact(session_path, out=path)
+    except (ContactError, BackendError, OSError) as err:
+        notes.append(f"the camera's contact attributes could not be computed: {err}")
+        return None, ""
+    notes.append(f"contact attributes computed for this report ({summary.get('frames')} "
+                 f"frames, hand backend marker, method paper) into {path}")
+    return _open(path), f"{path} (computed)"
+
+
+def _writable(folder: Path) -> bool:
+    import os
+
+    return os.access(folder, os.W_OK)
 
 
 # -- output -----------------------------------------------------------------------------------
@@ -320,7 +340,7 @@ class _Analysis:
     notes: list[str]
 
 
-def _analyse(session_path: Path, contact_path: Path | None, timer: _Timer,
+def _analyse(session_path: Path, contact_path: Path | None, out_dir: Path, timer: _Timer,
              say: Callable[[str], None], version: str) -> _Analysis:
     notes: list[str] = []
     with timer("read"):
@@ -329,7 +349,8 @@ def _analyse(session_path: Path, contact_path: Path | None, timer: _Timer,
         rig = _rig(session)
         trials = V.trials_of(session)
     with timer("contact"):
-        contact, contact_from = _contact(session_path, session, kinds, contact_path, notes)
+        contact, contact_from = _contact(session_path, session, kinds, contact_path, out_dir,
+                                         notes)
     specs = V.specs_from_rig(rig.get("validation", []), kinds)
     dev_opts: dict[str, dict[str, Any]] = {}
     for s in specs:
@@ -380,7 +401,7 @@ def build_report(session_path: str | Path, out_dir: str | Path, *,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     __version__ = _version()
-    a = _analyse(session_path, Path(contact_path) if contact_path else None, timer,
+    a = _analyse(session_path, Path(contact_path) if contact_path else None, out, timer,
                  progress or (lambda s: None), __version__)
     t0_ns = a.meta["session"]["start_ns"] or (a.trials[0].start_ns if a.trials else 0)
     comps, csvs = [], []
