@@ -23,7 +23,7 @@ import numpy as np
 
 from processing import validate as V  # noqa: N812
 from processing.report import figures as F  # noqa: N812
-from processing.report.html import Cell, Report, Row, fmt
+from processing.report.html import Cell, Report, Row, Section, fmt, png_base64
 
 log = logging.getLogger(__name__)
 
@@ -288,8 +288,53 @@ def _summary(rep: Report, comps: list[dict[str, Any]]) -> None:
                      "nothing to compare.", cls="problem")
 
 
+@dataclass
+class _Job:
+    """A figure to draw (in a worker process) and where it goes."""
+
+    section: Section
+    id: str
+    title: str
+    kind: str
+    result: V.AttributeResult
+    trials: dict[int, tuple[str, str]]
+
+
+_FIGURE_TITLES = {"timeseries": "Time series of both systems, one trial per gesture and level",
+                  "means": "Means per group with Mann-Whitney U marks",
+                  "errors": "Error distribution per group"}
+
+
+def _draw(job: tuple[str, V.AttributeResult, dict[int, tuple[str, str]]]) \
+        -> tuple[str, int, int] | None:
+    kind, r, trials = job
+    fig = (F.timeseries_figure(r, trials) if kind == "timeseries" else
+           F.means_figure(r) if kind == "means" else F.errors_figure(r))
+    return None if fig is None else png_base64(fig)
+
+
+def _draw_all(rep: Report, jobs: list[_Job]) -> None:
+    """Draw the figures on every core (matplotlib is single-threaded; figures are
+    independent), in order, into their sections."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+    import os
+
+    work = [(j.kind, j.result, j.trials) for j in jobs]
+    workers = min(len(os.sched_getaffinity(0)), 4, max(1, len(jobs) // 3))
+    pngs: list[tuple[str, int, int] | None]
+    if workers > 1 and "fork" in mp.get_all_start_methods():
+        with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
+            pngs = list(pool.map(_draw, work, chunksize=max(1, len(work) // (4 * workers))))
+    else:
+        pngs = [_draw(w) for w in work]
+    for j, png in zip(jobs, pngs, strict=True):
+        if png is not None:
+            rep.add_png(j.section, *png, j.title, id_=j.id)
+
+
 def _comparison(rep: Report, r: V.AttributeResult, c: dict[str, Any],
-                trials: dict[int, tuple[str, str]], timer: _Timer) -> None:
+                trials: dict[int, tuple[str, str]], jobs: list[_Job]) -> None:
     sec = rep.section(f"cmp-{r.id}", f"{r.spec.name}: {r.title} ({r.spec.measured} vs "
                       f"{r.spec.reference})")
     rep.add_text(sec, verdict(c), cls="problem" if r.status != "ok" or
@@ -316,14 +361,8 @@ def _comparison(rep: Report, r: V.AttributeResult, c: dict[str, Any],
                      Cell(t["stars"] or t.get("problem", ""))]) for t in r.tests]
         rep.add_table(sec, [f"{r.tests[0]['between']}s ({r.spec.measured})", "n a", "n b",
                             "Mann-Whitney U", "p", "mark"], rows, id_=f"cmp-{r.id}-tests")
-    with timer("figures"):
-        for kind, fig, title in (
-                ("timeseries", F.timeseries_figure(r, trials),
-                 "Time series of both systems, one trial per gesture and level"),
-                ("means", F.means_figure(r), "Means per group with Mann-Whitney U marks"),
-                ("errors", F.errors_figure(r), "Error distribution per group")):
-            if fig is not None:
-                rep.add_figure(sec, fig, title, id_=f"cmp-{r.id}-{kind}")
+    for kind, title in _FIGURE_TITLES.items():
+        jobs.append(_Job(sec, f"cmp-{r.id}-{kind}", title, kind, r, trials))
 
 
 # -- the whole report -------------------------------------------------------------------------
@@ -426,8 +465,11 @@ def build_report(session_path: str | Path, out_dir: str | Path, *,
     with timer("figures"):
         _sync_section(rep, a.sync)
     by_trial = {t.trial: (t.gesture, t.level) for t in a.trials}
+    jobs: list[_Job] = []
     for r, c in zip(a.results, comps, strict=True):
-        _comparison(rep, r, c, by_trial, timer)
+        _comparison(rep, r, c, by_trial, jobs)
+    with timer("figures"):
+        _draw_all(rep, jobs)
     with timer("write"):
         html = rep.save(out / "report.html")
         mpath = out / "metrics.json"

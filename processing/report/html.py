@@ -19,7 +19,7 @@ from typing import Any
 import jinja2
 from markupsafe import Markup
 
-__all__ = ["Cell", "Report", "Row", "Section", "fmt"]
+__all__ = ["Cell", "Report", "Row", "Section", "fmt", "png_base64"]
 
 _ID = re.compile(r"^[a-z][a-z0-9-]*$")
 
@@ -49,6 +49,17 @@ def fmt(value: Any, digits: int = 3) -> str:
             return "0"
         return f"{value:.{digits}g}" if abs(value) < 10 ** digits else f"{value:.0f}"
     return str(value)
+
+
+def png_base64(fig: Any, dpi: int = 80) -> tuple[str, int, int]:
+    """A matplotlib figure as base64 PNG with its size in pixels; the figure is closed."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    w, h = (round(x * dpi) for x in fig.get_size_inches())
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode("ascii"), w, h
 
 
 @dataclass(frozen=True)
@@ -128,15 +139,13 @@ class Report:
     def add_figure(self, section: Section, fig: Any, title: str, *, id_: str,
                    caption: str = "", dpi: int = 80) -> None:
         """A matplotlib figure as an embedded PNG; the figure is closed."""
-        import matplotlib.pyplot as plt
+        self.add_png(section, *png_base64(fig, dpi), title, id_=id_, caption=caption)
 
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=dpi)
-        w, h = (round(x * dpi) for x in fig.get_size_inches())
-        plt.close(fig)
-        data = base64.b64encode(buf.getvalue()).decode("ascii")
+    def add_png(self, section: Section, data: str, width: int, height: int, title: str, *,
+                id_: str, caption: str = "") -> None:
+        """An already rendered PNG (base64) as a figure."""
         section.parts.append(render("figure.html.jinja", id=id_, title=title, caption=caption,
-                                    data=data, width=w, height=h))
+                                    data=data, width=width, height=height))
 
     def html(self) -> str:
         """The whole document."""
