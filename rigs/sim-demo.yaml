@@ -35,8 +35,16 @@ protocol:
     - {gesture: press, label: "Single-finger pressing", params: {fingers: single}, level: high, duration_s: 4}
     - {gesture: hold, level: medium, duration_s: 4}
     - {gesture: shake, label: "Shaking, irregular", duration_s: 4}
-# what `touchrig report` (and the end of `touchrig demo`) compares; tolerance: the largest
-# acceptable mean absolute error, in the quantity's unit (mm/s, mm)
+# what `touchrig report` (and the end of `touchrig demo`) compares, as the paper's section 4
+# did; tolerance: the largest acceptable mean absolute error, in the quantity's unit (mm/s,
+# mm^2, mm): the paper's figures (velocity 1-2 cm/s, area 2-6 cm^2 for presses and 11 cm^2 for
+# holding; depth damped) and the instruments' data sheets. Every device is also compared
+# with the truth (the camera without a declared tolerance).
 validation:
+  - {name: velocity, reference: em, measured: kinect, quantity: velocity, tolerance: 20}
+  - {name: area, reference: mat, measured: kinect, quantity: area, tolerance: 600}
+  - {name: depth, reference: laser, measured: kinect, quantity: depth, tolerance: 2.0}
+  - {name: force-depth, reference: mat, measured: kinect, quantity: depth}
   - {name: em-velocity, reference: truth, measured: em, quantity: velocity, tolerance: 20}
+  - {name: mat-area, reference: truth, measured: mat, quantity: area, tolerance: 300}
   - {name: laser-depth, reference: truth, measured: laser, quantity: depth, tolerance: 1.0}

@@ -55,7 +55,7 @@ def write_session(path: Path, trials: Sequence[SynthTrial], *, validation: list[
                   truth_s: tuple[float, float] | None = (0.0, 14.0),
                   mat_s: tuple[float, float] | None = (0.0, 14.0),
                   mat_area: Callable[[np.ndarray], np.ndarray] | None = None,
-                  rate_hz: float = 30.0) -> Path:
+                  rate_hz: float = 30.0, camera: str | None = None) -> Path:
     """A session with ``truth`` (contact at ``rate_hz``) and ``mat`` (summary at the same
     frames, over ``mat_s``); the mat's area is ``mat_area(truth area)``."""
     w = SessionWriter(path)
@@ -67,6 +67,8 @@ def write_session(path: Path, trials: Sequence[SynthTrial], *, validation: list[
     if mat_s is not None:
         devices["mat"] = "tactarray"
         w.add_channel("/mat/summary", SUMMARY_SCHEMA)
+    if camera is not None:
+        devices[camera] = "azure-kinect"  # its attributes come in a contact file
     rig = {"name": "synth", "description": "synthetic", "devices": [
         {"name": n, "plugin": p} for n, p in devices.items()], "validation": validation}
     w.add_metadata(MD_TOUCHRIG, {"version": "test", "host": "test", "time_base": "synthetic"})
@@ -120,4 +122,30 @@ def write_session(path: Path, trials: Sequence[SynthTrial], *, validation: list[
     end = max([m[0] for m in msgs], default=T0)
     emit(EV_SESSION_STOP, (end - T0) / S + 0.01, reason="done")
     w.finish()
+    return path
+
+
+def write_contact(path: Path, trials: Sequence[SynthTrial], *, camera_area: Callable[
+        [np.ndarray], np.ndarray], bad: Callable[[np.ndarray], np.ndarray],
+        span_s: tuple[float, float] = (0.0, 14.0), rate_hz: float = 30.0) -> Path:
+    """A contact-attributes file as ``touchrig contact`` writes it (its own writer): frames at
+    the truth's times, area ``camera_area(true area)``, frames where ``bad(t)`` without a hand
+    (status ``no_hand``, no attributes)."""
+    from processing.contact.writer import ContactWriter
+
+    w = ContactWriter(path, "kinect/depth", {"method": "paper", "hand": "joints",
+                                             "camera": "/kinect/depth"})
+    t = np.arange(span_s[0], span_s[1], 1 / rate_hz)
+    a = truth_area(trials, t)
+    m = camera_area(a)
+    b = bad(t)
+    for k, (ti, ai, mi, bi) in enumerate(zip(t, a, m, b, strict=True)):
+        ok = not bi
+        w.attributes(T0 + round(ti * S), {
+            "frame": k, "t_s": (T0 + round(ti * S)) / S, "status": "ok" if ok else "no_hand",
+            "contact": bool(ai > 0) if ok else None, "n_contact": 10 if ai > 0 else 0,
+            "area_mm2": float(mi) if ok else None, "depth_mm": 0.0, "depth_max_mm": 0.0,
+            "velocity_abs_mm_s": 0.0, "velocity_vertical_mm_s": 0.0,
+            "velocity_longitudinal_mm_s": 0.0, "velocity_lateral_mm_s": 0.0})
+    w.close()
     return path

@@ -211,3 +211,39 @@ def test_text_is_escaped(tmp_path: Path) -> None:
     text = build_report(s, tmp_path / "out").html.read_text()
     assert "<b>low</b>" not in text and "&lt;b&gt;low&lt;/b&gt;" in text
     assert np.isfinite(1.0)
+
+
+def test_camera_attributes_from_a_contact_file(tmp_path: Path) -> None:
+    # the mat reads 20 mm^2 over the truth, the camera 50 over it and has no hand in
+    # [1.5, 2.0) s of session time: the camera against the mat is +30 mm^2 exactly, over
+    # the contact frames where the camera had a hand
+    from tests.report_synth import write_contact
+
+    s = write_session(tmp_path / "s.mcap", TRIALS, validation=[
+        {"name": "area", "reference": "mat", "measured": "kinect", "quantity": "area",
+         "tolerance": 40.0}], mat_area=lambda a: a + OFFSET_MM2, camera="kinect")
+
+    def bad(t: np.ndarray) -> np.ndarray:
+        return (t >= 1.5) & (t < 2.0)
+
+    c_path = write_contact(tmp_path / "s.contact.mcap", TRIALS,
+                           camera_area=lambda a: a + 50.0, bad=bad)
+    res = build_report(s, tmp_path / "out")  # finds SESSION.contact.mcap beside it
+    assert res.metrics["session"]["devices"]["kinect"] == "camera"
+    comps = {c["id"]: c for c in res.metrics["comparisons"]}
+    c = comps["area-area-mm2"]
+    assert c["status"] == "ok", c["problem"]
+    o = c["overall"]
+    assert o["bias"] == pytest.approx(30.0) and o["mae"] == pytest.approx(30.0)
+    assert c["within_tolerance"] is True
+    assert "kinect (camera)" in o["contact_from"]
+    t = np.arange(0.0, 14.0, 1 / 30)
+    in_contact = np.zeros(len(t), bool)
+    for tr in TRIALS:
+        if tr.contact:
+            in_contact |= (t >= tr.start_s + tr.contact[0]) & (t <= tr.start_s + tr.contact[1])
+    assert o["n"] == int((in_contact & ~bad(t)).sum())
+    # and the camera against the truth, in a simulated session, without being declared
+    truth = comps["kinect-area-truth-area-mm2"]
+    assert truth["declared"] is False and truth["overall"]["bias"] == pytest.approx(50.0)
+    assert str(c_path) in res.html.read_text()

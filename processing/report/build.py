@@ -127,7 +127,10 @@ def _contact(session_path: Path, session: Any, kinds: Mapping[str, str],
     if contact_path is not None or path.is_file():
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such contact-attributes file")
-        return _open(path), str(path)
+        c = _open(path)
+        how = c.metadata.get("contact", {})
+        return c, str(path) + (f" (method {how['method']}, hand {how['hand']})"
+                               if "method" in how and "hand" in how else "")
     if not cameras:
         return None, ""
     from processing.contact.cli import run_contact
