@@ -125,3 +125,16 @@ def test_empty_file_and_not_a_mapping(tmp_path: Path) -> None:
 def test_filename_template_is_checked() -> None:
     (msg,) = errors(GOOD + "session: {filename: '{subject}.mcap'}\n")
     assert "session.filename" in msg and "{date}" in msg
+
+
+def test_validation_tolerance_is_a_positive_number_in_the_quantitys_unit() -> None:
+    rig = parse_rig(GOOD + "validation:\n  - {name: v, reference: sig, measured: sig, "
+                    "quantity: area, tolerance: 150}\n")
+    (v,) = rig.config.validation
+    assert (v.quantity, v.tolerance) == ("area", 150.0)
+    assert parse_rig(GOOD + "validation:\n  - {name: v, reference: sig, measured: sig}\n"
+                     ).config.validation[0].tolerance is None
+    (msg,) = errors(GOOD + "validation:\n  - {name: v, reference: sig, measured: sig, "
+                    "tolerance: -1}\n")
+    assert msg.startswith("rig.yaml:9:") and "validation[0].tolerance" in msg
+    assert "greater than 0" in msg
