@@ -20,7 +20,7 @@ depth (mm; 4.3.3)
 
 Samples are compared during contact only. The contact flag comes from the comparison's
 device that measures contact (the camera's attributes, else the truth, else the mat), or,
-when neither does, from the session's camera attributes or truth.
+when neither does, from another device of the session (in the same order).
 
 In a simulated session (a ``truth`` device), every instrument and the camera is also compared
 with the truth (``declared: False`` in the results), so the report says how far each device
@@ -322,12 +322,13 @@ def _grid(ref: Measurement, meas: Measurement, extra_contact: Sequence[Measureme
     r, m = (vals_slow, vals_fast) if slow is ref else (vals_fast, vals_slow)
     contact = np.ones(len(t), dtype=bool)
     source = "none (every sample of the trial)"
-    candidates = [x for x in (ref, meas, *extra_contact) if x.contact is not None]
-    for kind in CONTACT_PRIORITY:
-        found = [x for x in candidates if x.kind == kind]
+    # the comparison's own devices first, then the session's others
+    for group in ((ref, meas), tuple(extra_contact)):
+        candidates = [x for x in group if x.contact is not None]
+        found = [x for kind in CONTACT_PRIORITY for x in candidates if x.kind == kind]
         if found:
             contact = _contact_onto(found[0], t, gap_s)
-            source = f"{found[0].device} ({kind})"
+            source = f"{found[0].device} ({found[0].kind})"
             break
     return _Grid(t, r, m, contact, source)
 
