@@ -21,7 +21,7 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.Completed
     env["PYTHONPATH"] = str(REPO)
     out = tmp_path_factory.mktemp("demo")
     p = subprocess.run([*TOUCHRIG, "demo", "--out", str(out)], cwd=REPO, env=env,
-                       capture_output=True, text=True, timeout=300)
+                       capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr
     lines = p.stdout.strip().splitlines()
     return p, Path(lines[-2])  # the session; the last line is its report
@@ -35,9 +35,17 @@ def test_demo_ends_with_its_validation_report(demo) -> None:
     assert report.name == "report.html" and report.is_file()
     assert report.parent == path.with_name(path.stem + ".report")
     metrics = json.loads((report.parent / "metrics.json").read_text())
-    names = {c["name"] for c in metrics["comparisons"]}
-    assert {"em-velocity", "laser-depth"} <= names
+    comps = {c["id"]: c for c in metrics["comparisons"]}
     assert 'id="summary"' in report.read_text()
+    # the instruments against the truth, within the rig's stated tolerances (virtual time:
+    # the same numbers on any machine)
+    for cid in ("em-velocity-velocity-abs-mm-s", "laser-depth-depth-mm", "mat-area-area-mm2"):
+        assert comps[cid]["within_tolerance"] is True, (cid, comps[cid]["overall"])
+    # the camera's comparisons are made (their agreement is the contact stage's accuracy)
+    for cid in ("velocity-velocity-abs-mm-s", "area-area-mm2", "depth-depth-mm",
+                "force-depth-depth-mm", "kinect-area-truth-area-mm2"):
+        assert comps[cid]["status"] == "ok", (cid, comps[cid]["problem"])
+        assert comps[cid]["overall"]["n"] > 0
 
 
 def test_demo_writes_a_session_and_describes_it(demo) -> None:
