@@ -133,10 +133,14 @@ def _contact(session_path: Path, session: Any, kinds: Mapping[str, str],
                                if "method" in how and "hand" in how else "")
     if not cameras:
         return None, ""
-    from processing.contact.cli import run_contact
-    from processing.contact.hands import BackendError
-    from processing.contact.session import SessionError as ContactError
-
+    try:
+        from processing.contact.cli import run_contact
+        from processing.contact.hands import BackendError
+        from processing.contact.session import SessionError as ContactError
+    except ImportError as err:
+        notes.append(f"the camera's contact attributes cannot be computed here ({err}); run "
+                     "`touchrig contact` where processing.contact runs and give --contact")
+        return None, ""
     if not _writable(path.parent):
         path = out_dir / path.name
     try:
