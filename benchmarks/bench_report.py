@@ -74,10 +74,15 @@ def main() -> int:
     t0 = time.perf_counter()
     res = build_report(session, work / "inproc")
     total = time.perf_counter() - t0
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run([*TOUCHRIG, "report", str(session), "--out", str(work / "cli")],
                        cwd=REPO, env=_env(), capture_output=True, text=True, check=True)
     cli_s = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cli_cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     comps = res.metrics["comparisons"]
     ok = sum(c["status"] == "ok" for c in comps)
     figs = res.html.read_text().count("<figure")
@@ -90,6 +95,8 @@ def main() -> int:
         print(f"{'  build_report: ' + stage:<44} {secs:8.2f} {secs / base_s:10.2f}")
     print(f"{'build_report, total (in process)':<44} {total:8.2f} {total / base_s:10.2f}")
     print(f"{'touchrig report (fresh interpreter)':<44} {cli_s:8.2f} {cli_s / base_s:10.2f}")
+    print(f"{'  its CPU time (user + sys, with workers)':<44} {cli_cpu:8.2f}")
+    print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"goal: under 60 s on two cores: {'met' if cli_s < 60 else 'NOT met'}")
     print(p.stdout.strip().splitlines()[-1])
     return 0
