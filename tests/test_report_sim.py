@@ -1,5 +1,6 @@
-"""The report of a session recorded from the emulators on the virtual scene: every instrument
-against the truth within what its data sheet (and the scene's geometry) explain."""
+"""The report of a session simulated from the emulators on the virtual scene (virtual time: the
+same messages on any machine): every instrument against the truth within what its data sheet
+and the scene's geometry explain."""
 
 from __future__ import annotations
 
@@ -45,8 +46,9 @@ def metrics(tmp_path_factory: pytest.TempPathFactory) -> dict:
     rig = d / "rig.yaml"
     rig.write_text(textwrap.dedent(RIG))
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    p = subprocess.run([*TOUCHRIG, "record", str(rig), "--auto", "--out", str(d)], cwd=REPO,
-                       env=env, capture_output=True, text=True, timeout=300)
+    p = subprocess.run([*TOUCHRIG, "simulate", str(rig), "--out", str(d), "--start",
+                        "2026-01-01T00:00:00Z"], cwd=REPO, env=env, capture_output=True,
+                       text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     session = Path(p.stdout.strip().splitlines()[-1])
     res = build_report(session, d / "report")
