@@ -801,11 +801,18 @@ def measurements(session: Any, kinds: Mapping[str, str], *, contact: Any = None,
             m = _mat(session, dev)
         elif kind == "laser":
             m = _laser(session, dev)
-        elif kind == "camera" and contact is not None:
+        elif kind == "camera" and contact is not None and _contact_is_of(contact, dev):
             m = camera_measurement(contact, dev)
         if m is not None:
             out[dev] = m
     return out
+
+
+def _contact_is_of(contact: Any, dev: str) -> bool:
+    """Whether a contact file is of camera ``dev`` (its ``contact`` metadata names the depth
+    topic it read, ``/<device>/depth``); a file that does not say is taken as the camera's."""
+    topic = str(getattr(contact, "metadata", {}).get("contact", {}).get("camera", ""))
+    return not topic or topic.split("/")[1:2] == [dev]
 
 
 class _Refitted:
