@@ -177,8 +177,9 @@ def _comparison_dict(r: V.AttributeResult, csv_name: str) -> dict[str, Any]:
 def _write_csv(path: Path, r: V.AttributeResult, t0_ns: int) -> None:
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
+        ref_col = "force_n" if r.mode == "correlation" else r.attribute
         w.writerow(["time_s", "measured_time_s", "trial",
-                    f"{r.spec.reference}_{r.attribute}", f"{r.spec.measured}_{r.attribute}"])
+                    f"{r.spec.reference}_{ref_col}", f"{r.spec.measured}_{r.attribute}"])
         tr = (r.t_ref_ns - t0_ns) / 1e9
         tm = (r.t_meas_ns - t0_ns) / 1e9
         for a, b, k, x, y in zip(tr, tm, r.trial, r.reference, r.measured, strict=True):
