@@ -1,10 +1,11 @@
 """The ``touchrig`` command line.
 
 Commands: ``devices``, ``check``, ``record``, ``simulate``, ``info``, ``recover``, ``sync``,
-``contact``, ``report``, ``demo``, ``import``, ``import-mat``. Exit codes: 0 success; 1 the
-session was recorded but a device failed; 2 bad input (invalid rig, unwritable folder, unknown
-file, a rig that cannot be simulated); 3 the session file could not be written (disk full); 4 a
-simulation stalled (its file is finalized up to the stall); 130 interrupted.
+``contact``, ``report``, ``demo`` (which ends with the report of its session, its path printed
+last), ``import``, ``import-mat``. Exit codes: 0 success; 1 the session was recorded but a
+device failed; 2 bad input (invalid rig, unwritable folder, unknown file, a rig that cannot be
+simulated); 3 the session file could not be written (disk full); 4 a simulation stalled (its
+file is finalized up to the stall); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -626,8 +627,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
         for r in [HEADER, *rows]:
             print("  " + "  ".join(c.rjust(w) if i != 1 else c.ljust(w)
                                    for i, (c, w) in enumerate(zip(r, widths, strict=True))))
+    from processing.report.cli import default_out, main_report
+
     print(path)
-    return code
+    print(f"\nValidation report of {path.name}:", file=sys.stderr)
+    rc = main_report(argparse.Namespace(session=str(path), contact=None,
+                                        out=str(default_out(path)), json=False))
+    return code or rc
 
 
 # -- main -----------------------------------------------------------------------------------
@@ -713,6 +719,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", action="append", metavar="KEY=VALUE",
                    help="CSV layout field (header_rows=1, time_column=1, ...); repeatable")
     p.set_defaults(func=cmd_import_mat)
+
+    from processing.report.cli import add_parser as add_report
+
+    add_report(sub)
 
     p = sub.add_parser("demo", help="record a short simulated session and describe it")
     p.add_argument("--out", default="sessions", help="output folder (default: sessions)")

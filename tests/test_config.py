@@ -220,3 +220,16 @@ def test_one_port_for_two_devices_is_refused(tmp_path: Path) -> None:
                   "  - {name: laser, plugin: ild1402, url: /dev/null}\n"
                   f"  - {{name: laser2, plugin: ild1402, url: 'serial://{link}'}}\n")
     assert any("devices[1].url" in m and "devices[0]" in m and "twice" in m for m in msgs), msgs
+
+
+def test_validation_tolerance_is_a_positive_number_in_the_quantitys_unit() -> None:
+    rig = parse_rig(GOOD + "validation:\n  - {name: v, reference: sig, measured: sig, "
+                    "quantity: area, tolerance: 150}\n")
+    (v,) = rig.config.validation
+    assert (v.quantity, v.tolerance) == ("area", 150.0)
+    assert parse_rig(GOOD + "validation:\n  - {name: v, reference: sig, measured: sig}\n"
+                     ).config.validation[0].tolerance is None
+    (msg,) = errors(GOOD + "validation:\n  - {name: v, reference: sig, measured: sig, "
+                    "tolerance: -1}\n")
+    assert msg.startswith("rig.yaml:9:") and "validation[0].tolerance" in msg
+    assert "greater than 0" in msg
