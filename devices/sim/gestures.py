@@ -35,7 +35,7 @@ different touchers) can be simulated.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -229,6 +229,185 @@ def hover_pose(arm: Arm, hand: Hand) -> HandPose:
                               0.0, POSTURES["whole-hand"].flexion)
 
 
+@dataclass(frozen=True)
+class _Script:
+    """What every gesture builder reads: the sample grid, the gesture window and the style."""
+
+    t: np.ndarray
+    g0: float  # start of the gesture window, s
+    g1: float  # end of the gesture window, s
+    y_mid: float  # middle of the arm along its length, mm
+    lvl: str
+    direction: str | None
+    params: dict[str, Any]
+    toucher: Toucher
+    rng: np.random.Generator
+
+    @property
+    def n(self) -> int:
+        return len(self.t)
+
+
+@dataclass
+class _Path:
+    """A gesture's path over the arm: where (x, y, mm) and how deep (mm, > 0 into the arm)."""
+
+    posture: Posture
+    x: np.ndarray
+    y: np.ndarray
+    depth: np.ndarray
+    scripted: dict[str, Any]
+
+
+def _rest_path(s: _Script, posture: Posture) -> _Path:
+    """A path over the middle of the arm with no depth yet: builders fill in what they move."""
+    return _Path(posture, np.zeros(s.n), np.full(s.n, s.y_mid), np.zeros(s.n), {})
+
+
+def _stroke(s: _Script) -> _Path:
+    path = _rest_path(s, POSTURES[s.params.get("posture", "finger-pads")])
+    speed = LEVELS["stroke_speed_mm_s"][s.lvl] * s.toucher.speed_scale
+    speed = float(s.params.get("speed_mm_s", speed))
+    along = s.direction or "longitudinal"
+    if along not in {"longitudinal", "lateral"}:
+        raise ValueError(f"stroke direction {s.direction!r}: longitudinal or lateral")
+    half = 60.0 if along == "longitudinal" else 18.0
+    turn = 0.15
+    # smoothed square-wave velocity, integrated: back and forth over +-half
+    period = 4 * half / speed + 2 * turn
+    tg = np.clip(s.t - s.g0, 0, None)
+    phase = (tg % period) / period
+    vel = speed * np.tanh(np.sin(2 * np.pi * phase) * 12.0) / np.tanh(12.0)
+    vel[(s.t < s.g0) | (s.t > s.g1)] = 0.0
+    pos = np.cumsum(vel) / RATE_HZ
+    pos -= (pos.max() + pos.min()) / 2 if pos.any() else 0.0
+    if along == "longitudinal":
+        path.y = s.y_mid + pos
+    else:
+        path.x = pos
+    path.depth[:] = STROKE_DEPTH_MM * s.toucher.depth_scale
+    path.scripted.update(speed_mm_s=speed, depth_mm=float(path.depth[0]), path_mm=2 * half)
+    return path
+
+
+def _tap(s: _Script) -> _Path:
+    path = _rest_path(s, POSTURES[s.params.get("posture", "fingertips")])
+    t = s.t
+    d = LEVELS["depth_mm"][s.lvl] * s.toucher.depth_scale
+    v = LEVELS["tap_speed_mm_s"][s.lvl] * s.toucher.speed_scale
+    taps = int(s.params.get("taps", 4))
+    travel = HOVER_MM / 2 + d
+    t_tap = np.pi * travel / v  # raised-cosine tap: peak speed v
+    gap = max(0.05, ((s.g1 - s.g0) - taps * t_tap) / max(taps, 1))
+    path.depth[:] = -HOVER_MM / 2
+    for k in range(taps):
+        start = s.g0 + gap / 2 + k * (t_tap + gap) / s.toucher.tempo_scale
+        m = (t >= start) & (t <= start + t_tap)
+        path.depth[m] = -HOVER_MM / 2 + travel * (
+            1 - np.cos(2 * np.pi * (t[m] - start) / t_tap)) / 2
+    path.scripted.update(depth_mm=d, taps=taps, peak_speed_mm_s=v, tap_s=t_tap)
+    return path
+
+
+def _resting_hand(s: _Script, posture_name: str) -> _Path:
+    """Hold and squeeze: the hand resting at the level's depth, with the toucher's tremor."""
+    path = _rest_path(s, POSTURES[s.params.get("posture", posture_name)])
+    d = LEVELS["depth_mm"][s.lvl] * s.toucher.depth_scale
+    tremor = s.toucher.tremor_mm * np.sin(2 * np.pi * 8.3 * s.t + s.rng.uniform(0, 6.3))
+    path.depth[:] = d + tremor
+    path.scripted.update(depth_mm=d)
+    return path
+
+
+def _hold(s: _Script) -> _Path:
+    return _resting_hand(s, "whole-hand")
+
+
+def _squeeze(s: _Script) -> _Path:
+    return _resting_hand(s, "wrapped")
+
+
+def _press(s: _Script) -> _Path:
+    fingers = s.params.get("fingers", "single")
+    if fingers not in {"single", "multi"}:
+        raise ValueError(f"press fingers {fingers!r}: single or multi")
+    path = _rest_path(s, POSTURES["index" if fingers == "single" else "four-fingers"])
+    t = s.t
+    d = LEVELS["depth_mm"][s.lvl] * s.toucher.depth_scale
+    ramp = np.clip((t - s.g0) / 0.4, 0, 1) * np.clip((s.g1 - t) / 0.4, 0, 1)
+    path.depth[:] = d * _smoothstep(ramp) + s.toucher.tremor_mm * 0.5 * np.sin(
+        2 * np.pi * 7.1 * t)
+    path.scripted.update(depth_mm=d, fingers=fingers)
+    return path
+
+
+def _shake(s: _Script) -> _Path:
+    path = _rest_path(s, POSTURES[s.params.get("posture", "whole-hand")])
+    comps = []
+    for axis_amp in (14.0, 16.0, 1.2):
+        f = s.rng.uniform(1.5, 6.0, 3) * s.toucher.tempo_scale
+        a = s.rng.uniform(0.3, 1.0, 3)
+        ph = s.rng.uniform(0, 2 * np.pi, 3)
+        sig = (a[:, None] * np.sin(2 * np.pi * f[:, None] * s.t + ph[:, None])).sum(0)
+        comps.append(axis_amp * s.toucher.speed_scale * sig / a.sum())
+    path.x, path.y = comps[0], s.y_mid + comps[1]
+    path.depth[:] = 2.0 * s.toucher.depth_scale + comps[2]
+    path.scripted.update(depth_mm=2.0 * s.toucher.depth_scale)
+    return path
+
+
+_BUILDERS: dict[str, Callable[[_Script], _Path]] = {
+    "stroke": _stroke, "tap": _tap, "hold": _hold, "shake": _shake, "press": _press,
+    "squeeze": _squeeze,
+}
+# gestures done in one place: the touch height is solved once, at the scripted depth
+_IN_PLACE = frozenset({"tap", "hold", "squeeze", "press"})
+
+
+def _touch_z(gesture: str, path: _Path, placer: Any) -> np.ndarray:
+    """MCP heights (mm) of the path: touch heights on a coarse grid, interpolated.
+
+    Exact at the scripted depth for the gestures done in place.
+    """
+    n = len(path.depth)
+    if gesture in _IN_PLACE:
+        d_ref = path.scripted["depth_mm"]
+        z_ref = placer.height(path.posture, float(path.x[0]), float(path.y[0]), d_ref)
+        return np.asarray(z_ref + d_ref - path.depth)
+    key_idx = np.unique(np.linspace(0, n - 1, 40).astype(int))
+    depth_k = [float(np.clip(path.depth[i], 0.2, 8.0)) for i in key_idx]
+    zk = np.array([placer.height(path.posture, float(path.x[i]), float(path.y[i]), dk) + dk
+                   for i, dk in zip(key_idx, depth_k, strict=True)])
+    z_touch = np.interp(np.arange(n), key_idx, zk)
+    return np.asarray(z_touch - path.depth)
+
+
+def _approach(gesture: str, s: _Script, path: _Path, z: np.ndarray, transition: float,
+              descend: float) -> np.ndarray:
+    """Heights with the descent before and the lift after the gesture window, mm.
+
+    Also holds ``path.x``/``path.y`` at their first and last window values outside it.
+    """
+    t, n = s.t, s.n
+    duration_s = float(t[-1])
+    win = (t >= s.g0) & (t <= s.g1)
+    z_hover = z.copy()
+    z_hover[:] = z[win].max() + HOVER_MM if win.any() else z.max() + HOVER_MM
+    down = _smoothstep((t - transition) / descend)
+    up = _smoothstep((duration_s - t) / descend)
+    blend = np.minimum(down, up)
+    if gesture == "tap":
+        blend = np.minimum(_smoothstep((t - transition) / descend), 1.0)
+    z = z_hover * (1 - blend) + z * blend
+    x, y = path.x, path.y
+    x[t < s.g0] = x[win][0] if win.any() else x[0]
+    y[t < s.g0] = y[win][0] if win.any() else y[0]
+    last = np.flatnonzero(win)[-1] if win.any() else n - 1
+    x[t > s.g1] = x[last]
+    y[t > s.g1] = y[last]
+    return np.asarray(z)
+
+
 def build_motion(
     gesture: str,
     *,
@@ -263,123 +442,27 @@ def build_motion(
     placer
         A shared height solver (caches touch heights across trials).
     """
-    params = dict(params or {})
-    toucher = toucher or Toucher()
-    rng = np.random.default_rng(seed)
     placer = placer or _Placer(arm, hand, surface)
     lvl = level or "medium"
     if lvl not in LEVELS["depth_mm"] and gesture != "shake":
         raise ValueError(f"level {level!r} of gesture {gesture}: use low, medium or high")
+    if gesture not in _BUILDERS:
+        raise ValueError(f"unknown gesture {gesture!r}; known: {', '.join(GESTURES)}")
     duration_s = max(1.5, float(duration_s))
     n = round(duration_s * RATE_HZ) + 1
     t = np.arange(n) / RATE_HZ
     transition, descend = 0.4, 0.3
-    g0, g1 = transition + descend, duration_s - descend  # gesture window
-    y_mid = arm.length_mm / 2
-    scripted: dict[str, Any] = {"gesture": gesture, "level": level, "direction": direction}
-
-    x = np.zeros(n)
-    y = np.full(n, y_mid)
-    depth = np.zeros(n)  # scripted depth (mm, > 0 into the arm) during the gesture
-    if gesture == "stroke":
-        posture = POSTURES[params.get("posture", "finger-pads")]
-        speed = LEVELS["stroke_speed_mm_s"][lvl] * toucher.speed_scale
-        speed = float(params.get("speed_mm_s", speed))
-        along = direction or "longitudinal"
-        if along not in {"longitudinal", "lateral"}:
-            raise ValueError(f"stroke direction {direction!r}: longitudinal or lateral")
-        half = 60.0 if along == "longitudinal" else 18.0
-        turn = 0.15
-        # smoothed square-wave velocity, integrated: back and forth over +-half
-        period = 4 * half / speed + 2 * turn
-        tg = np.clip(t - g0, 0, None)
-        phase = (tg % period) / period
-        vel = speed * np.tanh(np.sin(2 * np.pi * phase) * 12.0) / np.tanh(12.0)
-        vel[(t < g0) | (t > g1)] = 0.0
-        pos = np.cumsum(vel) / RATE_HZ
-        pos -= (pos.max() + pos.min()) / 2 if pos.any() else 0.0
-        if along == "longitudinal":
-            y = y_mid + pos
-        else:
-            x = pos
-        depth[:] = STROKE_DEPTH_MM * toucher.depth_scale
-        scripted.update(speed_mm_s=speed, depth_mm=float(depth[0]), path_mm=2 * half)
-    elif gesture == "tap":
-        posture = POSTURES[params.get("posture", "fingertips")]
-        d = LEVELS["depth_mm"][lvl] * toucher.depth_scale
-        v = LEVELS["tap_speed_mm_s"][lvl] * toucher.speed_scale
-        taps = int(params.get("taps", 4))
-        travel = HOVER_MM / 2 + d
-        t_tap = np.pi * travel / v  # raised-cosine tap: peak speed v
-        gap = max(0.05, ((g1 - g0) - taps * t_tap) / max(taps, 1))
-        depth[:] = -HOVER_MM / 2
-        for k in range(taps):
-            s = g0 + gap / 2 + k * (t_tap + gap) / toucher.tempo_scale
-            m = (t >= s) & (t <= s + t_tap)
-            depth[m] = -HOVER_MM / 2 + travel * (1 - np.cos(2 * np.pi * (t[m] - s) / t_tap)) / 2
-        scripted.update(depth_mm=d, taps=taps, peak_speed_mm_s=v, tap_s=t_tap)
-    elif gesture in {"hold", "squeeze"}:
-        posture = POSTURES[params.get("posture", "whole-hand" if gesture == "hold"
-                                      else "wrapped")]
-        d = LEVELS["depth_mm"][lvl] * toucher.depth_scale
-        tremor = toucher.tremor_mm * np.sin(2 * np.pi * 8.3 * t + rng.uniform(0, 6.3))
-        depth[:] = d + tremor
-        scripted.update(depth_mm=d)
-    elif gesture == "press":
-        fingers = params.get("fingers", "single")
-        if fingers not in {"single", "multi"}:
-            raise ValueError(f"press fingers {fingers!r}: single or multi")
-        posture = POSTURES["index" if fingers == "single" else "four-fingers"]
-        d = LEVELS["depth_mm"][lvl] * toucher.depth_scale
-        ramp = np.clip((t - g0) / 0.4, 0, 1) * np.clip((g1 - t) / 0.4, 0, 1)
-        depth[:] = d * _smoothstep(ramp) + toucher.tremor_mm * 0.5 * np.sin(
-            2 * np.pi * 7.1 * t)
-        scripted.update(depth_mm=d, fingers=fingers)
-    elif gesture == "shake":
-        posture = POSTURES[params.get("posture", "whole-hand")]
-        comps = []
-        for axis_amp in (14.0, 16.0, 1.2):
-            f = rng.uniform(1.5, 6.0, 3) * toucher.tempo_scale
-            a = rng.uniform(0.3, 1.0, 3)
-            ph = rng.uniform(0, 2 * np.pi, 3)
-            sig = (a[:, None] * np.sin(2 * np.pi * f[:, None] * t + ph[:, None])).sum(0)
-            comps.append(axis_amp * toucher.speed_scale * sig / a.sum())
-        x, y = comps[0], y_mid + comps[1]
-        depth[:] = 2.0 * toucher.depth_scale + comps[2]
-        scripted.update(depth_mm=2.0 * toucher.depth_scale)
-    else:
-        raise ValueError(f"unknown gesture {gesture!r}; known: {', '.join(GESTURES)}")
-
-    # heights: touch height on a coarse path grid, interpolated; exact at the scripted depth
-    z = np.empty(n)
-    win = (t >= g0) & (t <= g1)
-    key_idx = np.unique(np.linspace(0, n - 1, 40).astype(int))
-    if gesture in {"tap", "hold", "squeeze", "press"}:
-        d_ref = scripted["depth_mm"]
-        z_ref = placer.height(posture, float(x[0]), float(y[0]), d_ref)
-        z[:] = z_ref + d_ref - depth
-    else:
-        zk = np.array([placer.height(posture, float(x[i]), float(y[i]),
-                                     float(np.clip(depth[i], 0.2, 8.0)))
-                       + float(np.clip(depth[i], 0.2, 8.0)) for i in key_idx])
-        z_touch = np.interp(np.arange(n), key_idx, zk)
-        z[:] = z_touch - depth
-    # approach and lift around the gesture window
-    z_hover = z.copy()
-    z_hover[:] = z[win].max() + HOVER_MM if win.any() else z.max() + HOVER_MM
-    down = _smoothstep((t - transition) / descend)
-    up = _smoothstep((duration_s - t) / descend)
-    blend = np.minimum(down, up)
-    if gesture == "tap":
-        blend = np.minimum(_smoothstep((t - transition) / descend), 1.0)
-    z = z_hover * (1 - blend) + z * blend
-    x[t < g0] = x[win][0] if win.any() else x[0]
-    y[t < g0] = y[win][0] if win.any() else y[0]
-    last = np.flatnonzero(win)[-1] if win.any() else n - 1
-    x[t > g1] = x[last]
-    y[t > g1] = y[last]
+    script = _Script(t, transition + descend, duration_s - descend, arm.length_mm / 2, lvl,
+                     direction, dict(params or {}), toucher or Toucher(),
+                     np.random.default_rng(seed))
+    path = _BUILDERS[gesture](script)
+    scripted: dict[str, Any] = {"gesture": gesture, "level": level, "direction": direction,
+                                **path.scripted}
+    path.scripted = scripted
+    z = _approach(gesture, script, path, _touch_z(gesture, path, placer), transition, descend)
+    posture = path.posture
     pose_pos = np.stack([placer.pose(posture, float(xi), float(yi), float(zi)).position_mm
-                         for xi, yi, zi in zip(x, y, z, strict=True)])
+                         for xi, yi, zi in zip(path.x, path.y, z, strict=True)])
     target = placer.pose(posture, 0.0, 0.0, 0.0)
     # transition from the start pose to the first hover pose
     u = _smoothstep(t / transition)[:, None]
@@ -388,4 +471,4 @@ def build_motion(
     key_rots = Rotation.from_matrix(np.stack([start.rotation, target.rotation]))
     rot = Slerp([0.0, 1.0], key_rots)(u[:, 0])
     flex = np.array(start.flexion) * (1 - u) + np.array(posture.flexion) * u
-    return Motion(t, pose_pos, rot, flex, scripted, (g0, g1))
+    return Motion(t, pose_pos, rot, flex, scripted, (script.g0, script.g1))
