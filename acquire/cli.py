@@ -20,7 +20,7 @@ import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeAlias
 
 from acquire import __version__
 from devices.sessionfile import MD_TOUCHRIG, TIME_BASE_REAL, TIME_BASE_VIRTUAL
@@ -639,23 +639,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
 # -- main -----------------------------------------------------------------------------------
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="touchrig",
-        description="Record multi-instrument touch experiments into one MCAP file per session.")
-    ap.add_argument("--version", action="version", version=f"touchrig {__version__}")
-    ap.add_argument("-v", "--verbose", action="count", default=0,
-                    help="more log output (-vv for debug)")
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+# the `touchrig` subcommands: each adds its parser with an _add_<command>_parser
+_Subparsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
 
+
+def _add_devices_parser(sub: _Subparsers) -> None:
     p = sub.add_parser("devices", help="installed plugins and attached instruments")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_devices)
 
+
+def _add_check_parser(sub: _Subparsers) -> None:
     p = sub.add_parser("check", help="validate a rig and print its trial plan")
     p.add_argument("rig", help="rig YAML file")
     p.set_defaults(func=cmd_check)
 
+
+def _add_record_parser(sub: _Subparsers) -> None:
     p = sub.add_parser("record", help="record a session of a rig")
     p.add_argument("rig", help="rig YAML file")
     p.add_argument("--out", help="output folder (overrides session.output)")
@@ -664,6 +664,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run trials timed and unattended (simulated rigs, tests)")
     p.set_defaults(func=cmd_record)
 
+
+def _add_simulate_parser(sub: _Subparsers) -> None:
     p = sub.add_parser("simulate", help="record a simulated rig on virtual time: every "
                        "frame and sample, the same on any machine")
     p.add_argument("rig", help="rig YAML file (every device sim:// or truth)")
@@ -674,6 +676,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: now); the same rig, seed and start give the same messages")
     p.set_defaults(func=cmd_simulate)
 
+
+def _add_contact_parser(sub: _Subparsers) -> None:
     p = sub.add_parser("contact", help="contact attributes of a session's depth camera "
                        "(writes SESSION.contact.mcap)")
     from processing.contact.cli import add_arguments, main_contact
@@ -681,22 +685,30 @@ def build_parser() -> argparse.ArgumentParser:
     add_arguments(p)
     p.set_defaults(func=main_contact)
 
+
+def _add_info_parser(sub: _Subparsers) -> None:
     p = sub.add_parser("info", help="summarise a session file")
     p.add_argument("session", help="session .mcap file")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_info)
 
+
+def _add_recover_parser(sub: _Subparsers) -> None:
     p = sub.add_parser("recover", help="rewrite an unfinalized session into a finalized one")
     p.add_argument("session", help="broken .mcap file")
     p.add_argument("--out", help="output file (default: NAME.recovered.mcap)")
     p.set_defaults(func=cmd_recover)
 
+
+def _add_sync_parser(sub: _Subparsers) -> None:
     p = sub.add_parser("sync", help="refit every stream's clock offline; drops; the sync "
                        "error against the truth in simulated sessions")
     p.add_argument("session", help="session .mcap file (only read)")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_sync)
 
+
+def _add_import_parser(sub: _Subparsers) -> None:
     p = sub.add_parser("import", help="import an Azure Kinect recording (.mkv) into a session "
                        "file, without the SDK")
     p.add_argument("recording", help="k4arecorder .mkv")
@@ -705,6 +717,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also import frames from clusters that fail their CRC")
     p.set_defaults(func=cmd_import)
 
+
+def _add_import_mat_parser(sub: _Subparsers) -> None:
     p = sub.add_parser("import-mat", help="add a Chameleon TVR pressure-mat export to a "
                        "session, aligned")
     p.add_argument("export", help="the CSV export")
@@ -720,15 +734,37 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CSV layout field (header_rows=1, time_column=1, ...); repeatable")
     p.set_defaults(func=cmd_import_mat)
 
-    from processing.report.cli import add_parser as add_report
 
-    add_report(sub)
-
+def _add_demo_parser(sub: _Subparsers) -> None:
     p = sub.add_parser("demo", help="record a short simulated session and describe it")
     p.add_argument("--out", default="sessions", help="output folder (default: sessions)")
     p.add_argument("--duration", type=_positive_seconds, default=None,
                    help="stop after this many seconds (default: the whole demo, about 25 s)")
     p.set_defaults(func=cmd_demo)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="touchrig",
+        description="Record multi-instrument touch experiments into one MCAP file per session.")
+    ap.add_argument("--version", action="version", version=f"touchrig {__version__}")
+    ap.add_argument("-v", "--verbose", action="count", default=0,
+                    help="more log output (-vv for debug)")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    _add_devices_parser(sub)
+    _add_check_parser(sub)
+    _add_record_parser(sub)
+    _add_simulate_parser(sub)
+    _add_contact_parser(sub)
+    _add_info_parser(sub)
+    _add_recover_parser(sub)
+    _add_sync_parser(sub)
+    _add_import_parser(sub)
+    _add_import_mat_parser(sub)
+    from processing.report.cli import add_parser as add_report
+
+    add_report(sub)
+    _add_demo_parser(sub)
     return ap
 
 
