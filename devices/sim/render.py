@@ -679,17 +679,27 @@ class Renderer:
                 label[box][nearer] = LABELS["hand"]
                 cos[box][nearer] = c_n
             if col is not None:
-                col_box = col[box]
-                col_box[nearer] = _shade(SKIN_HAND[order], c_n)
-                rgb, radius = MARKERS["hand"]
-                paint = tuple(rgb)[order]
-                centre = self.markers(t)["hand"]
-                pts = bg.origin + bg.dirs[box][nearer] * t_n[:, None]
-                disc = np.linalg.norm(pts - centre, axis=-1) < radius
-                if disc.any():
-                    rows, cols = np.nonzero(nearer)
-                    col_box[rows[disc], cols[disc]] = paint
+                self._paint_hand(t, bg, box, col[box], nearer, t_n, c_n, order)
         return RenderResult(z, col, label, cos, (v0, v1, u0, u1))
+
+    def _paint_hand(self, t: float, bg: _Background, box: tuple[slice, slice],
+                    col_box: np.ndarray, nearer: np.ndarray, t_n: np.ndarray, c_n: np.ndarray,
+                    order: slice) -> None:
+        """Shade the hand's pixels in ``col_box`` (the colour image's ``box`` view), with its
+        marker.
+
+        ``nearer`` marks the box's pixels where the hand is in front of the background;
+        ``t_n`` (ray lengths, mm) and ``c_n`` (incidence cosines) are theirs.
+        """
+        col_box[nearer] = _shade(SKIN_HAND[order], c_n)
+        rgb, radius = MARKERS["hand"]
+        paint = tuple(rgb)[order]
+        centre = self.markers(t)["hand"]
+        pts = bg.origin + bg.dirs[box][nearer] * t_n[:, None]
+        disc = np.linalg.norm(pts - centre, axis=-1) < radius
+        if disc.any():
+            rows, cols = np.nonzero(nearer)
+            col_box[rows[disc], cols[disc]] = paint
 
     def render(self, t: float, camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
         """Depth (uint16 mm, 0 where nothing is hit) and colour (uint8 RGB) at scene time ``t``.
