@@ -340,36 +340,59 @@ class BirdEngine:
             log.debug("trakstar emulator: invalid command bytes %s", cmd.args.hex())
             self._refuse()
             return
+        handler = self._HANDLERS.get(cmd.op)
+        if handler is None:  # the other output formats: not emulated
+            self._refuse()
+        else:
+            handler(self, cmd, now)
+
+    # -- one handler per command byte (the parser passes only the ops of _HANDLERS and the
+    # other formats of p.RECORD_BYTES) ----------------------------------------------------
+
+    def _cmd_examine(self, cmd: p.Command, now: float) -> None:
+        self._examine(cmd.args[0], cmd.sensor)
+
+    def _cmd_change(self, cmd: p.Command, now: float) -> None:
+        self._change(cmd.args[0], cmd.args[1:], now)
+
+    def _cmd_format(self, cmd: p.Command, now: float) -> None:
         target = 0 if cmd.sensor is None else cmd.sensor
-        op = cmd.op
-        if op == p.EXAMINE:
-            self._examine(cmd.args[0], cmd.sensor)
-        elif op == p.CHANGE:
-            self._change(cmd.args[0], cmd.args[1:], now)
-        elif op in (p.Format.POSITION_ANGLES, p.Format.POSITION_QUATERNION):
-            if not self._attached(target):
-                self._refuse(13)
-            else:
-                self.formats[target] = op
-        elif op in p.RECORD_BYTES:  # other formats: not emulated
-            self._refuse()
-        elif op == p.RUN:
-            self.asleep = False
-        elif op == p.SLEEP:
-            self.asleep = True
-            self.stream = None
-        elif op == p.STREAM_STOP:
-            self.stream = None
-        elif op in (p.STREAM, p.POINT):
-            sensors = self._data_sensors(cmd.sensor)
-            if sensors is None:
-                return
-            if op == p.STREAM:
-                self._start_stream(sensors, now)
-            else:
-                self._out += b"".join(self._measure(sensors, [float(self.scene.now())]))
-        else:  # pragma: no cover - the command parser only passes the ops above
-            self._refuse()
+        if not self._attached(target):
+            self._refuse(13)
+        else:
+            self.formats[target] = cmd.op
+
+    def _cmd_run(self, cmd: p.Command, now: float) -> None:
+        self.asleep = False
+
+    def _cmd_sleep(self, cmd: p.Command, now: float) -> None:
+        self.asleep = True
+        self.stream = None
+
+    def _cmd_stream_stop(self, cmd: p.Command, now: float) -> None:
+        self.stream = None
+
+    def _cmd_stream(self, cmd: p.Command, now: float) -> None:
+        sensors = self._data_sensors(cmd.sensor)
+        if sensors is not None:
+            self._start_stream(sensors, now)
+
+    def _cmd_point(self, cmd: p.Command, now: float) -> None:
+        sensors = self._data_sensors(cmd.sensor)
+        if sensors is not None:
+            self._out += b"".join(self._measure(sensors, [float(self.scene.now())]))
+
+    _HANDLERS: ClassVar[dict[int, Callable[[BirdEngine, p.Command, float], None]]] = {
+        p.EXAMINE: _cmd_examine,
+        p.CHANGE: _cmd_change,
+        p.Format.POSITION_ANGLES: _cmd_format,
+        p.Format.POSITION_QUATERNION: _cmd_format,
+        p.RUN: _cmd_run,
+        p.SLEEP: _cmd_sleep,
+        p.STREAM_STOP: _cmd_stream_stop,
+        p.STREAM: _cmd_stream,
+        p.POINT: _cmd_point,
+    }
 
     def _data_sensors(self, sensor: int | None) -> tuple[int, ...] | None:
         """Sensors a POINT or STREAM answers for, or None (error code set)."""
