@@ -209,24 +209,8 @@ def bare_times(path: Path) -> int:
     return n
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--minutes", type=float, default=10.0)
-    ap.add_argument("--keep", help="keep the synthetic session in this folder")
-    ap.add_argument("--session", help="use this synthetic session (from --keep) instead")
-    args = ap.parse_args()
-    import os
-
-    from dtaidistance import dtw as dtai
-
-    from acquire.cli import main as touchrig
-    from processing.align import dtw
-    from processing.resample import resample
-    from processing.session import open_session
-
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    tmp = Path(tempfile.mkdtemp(prefix="bench_processing_"))
-    path = tmp / "full.mcap"
+def _session(args: argparse.Namespace, path: Path) -> None:
+    """Write the synthetic session of ``args.minutes`` to ``path`` (or copy ``--session``)."""
     if args.session:
         shutil.copy(args.session, path)
         print(f"synthetic session {args.session}: {path.stat().st_size / 1e6:.0f} MB")
@@ -236,8 +220,13 @@ def main() -> int:
         print(f"synthetic session: {args.minutes:g} min, {sum(counts.values())} messages, "
               f"{path.stat().st_size / 1e6:.0f} MB, written in {time.perf_counter() - t0:.1f} s")
 
-    # DTW first, before the big reads leave a heap for the collector to walk
-    gc.collect()
+
+def _bench_dtw() -> None:
+    """3. processing.align.dtw against dtaidistance's C path and distance, 3000 x 3000."""
+    from dtaidistance import dtw as dtai
+
+    from processing.align import dtw
+
     rng = np.random.default_rng(0)
     a = np.cumsum(rng.normal(size=3000))
     b = np.roll(a, 15) + rng.normal(scale=0.1, size=3000)
@@ -261,6 +250,12 @@ def main() -> int:
               f"warping_path_fast {t_c * 1e3:.1f} ms -> {t_d / t_c:.3f}x (goal <= 1.1x); "
               f"distance_fast alone {t_f * 1e3:.1f} ms")
 
+
+def _bench_read_and_resample(path: Path) -> None:
+    """1. the laser stream read into arrays against a bare mcap loop; 2. its resampling."""
+    from processing.resample import resample
+    from processing.session import open_session
+
     topic = "/laser/distance"
     t_bare, bare = best_of(lambda: bare_laser(path, topic), 2)
     t_ours, st = best_of(lambda: open_session(path).stream(topic), 2)
@@ -278,7 +273,10 @@ def main() -> int:
           f"(goal < 50 ms); np.interp alone (aliased) {t_interp * 1e3:.1f} ms; "
           f"NaN {int(np.isnan(y).sum())}")
 
-    out = tmp / "sync.json"
+
+def _bench_sync(path: Path, out: Path, minutes: float) -> None:
+    """4. ``touchrig sync --json`` of the session (its JSON to ``out``) against a bare read."""
+    from acquire.cli import main as touchrig
 
     def run_sync() -> int:
         import contextlib
@@ -294,13 +292,32 @@ def main() -> int:
     t_all, n_all = best_of(lambda: bare_times(path), 1)
     doc = json.loads(out.read_text())
     worst = max(s.get("sync_error_ms_rms") or 0 for s in doc["streams"])
-    print(f"4. touchrig sync --json of the {args.minutes:g}-min session ({len(doc['streams'])} "
+    print(f"4. touchrig sync --json of the {minutes:g}-min session ({len(doc['streams'])} "
           f"streams): {t_sync:.2f} s (goal < 10 s, exit {code}); mcap reader over its "
           f"{n_all} messages, undecoded: {t_all:.2f} s; worst sync error {worst:.3f} ms RMS")
     for s in doc["streams"]:
         print(f"   {s['topic']:<20} n={s['n']:>7} drift {s['drift_ppm']:8.3f} ppm  error "
               f"{s.get('sync_error_ms_rms', float('nan')):.3f} ms RMS, "
               f"{s.get('sync_error_ms_max', float('nan')):.3f} max")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--keep", help="keep the synthetic session in this folder")
+    ap.add_argument("--session", help="use this synthetic session (from --keep) instead")
+    args = ap.parse_args()
+    import os
+
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    tmp = Path(tempfile.mkdtemp(prefix="bench_processing_"))
+    path = tmp / "full.mcap"
+    _session(args, path)
+    # DTW first, before the big reads leave a heap for the collector to walk
+    gc.collect()
+    _bench_dtw()
+    _bench_read_and_resample(path)
+    _bench_sync(path, tmp / "sync.json", args.minutes)
     if args.keep:
         Path(args.keep).mkdir(parents=True, exist_ok=True)
         shutil.move(str(path), Path(args.keep) / path.name)
