@@ -16,6 +16,7 @@ from devices import registry
 from devices.errors import DeviceError
 from devices.kinect.frames import KinectRecordingError
 from devices.kinect.mkv import open_recording
+from devices.sessionfile import MD_TOUCHRIG, TIME_BASE_REAL
 from processing.load import read_messages, scan
 from tests.device_contract import DeviceContract
 from tests.kinect_synth import LAYOUTS
@@ -75,7 +76,8 @@ def test_the_session_file_has_every_stream_under_its_schema(imported: Path) -> N
     assert src["color_format"] == "MJPG" and src["depth_mode"] == "NFOV_UNBINNED"
     assert src["serial_number"] == "001514394512"
     assert s.metadata["kinect/import"]["complete"] == "true"
-    assert "DateUTC" in s.metadata["touchrig"]["time_base"]
+    assert s.metadata[MD_TOUCHRIG]["time_base"] == TIME_BASE_REAL  # recorded on real time
+    assert "DateUTC" in s.metadata[MD_TOUCHRIG]["timestamps"]
     assert s.metadata["device/kinect"]["plugin"] == "kinect-recording"
 
 

@@ -16,8 +16,8 @@ Times:
   ``DateUTC_ns + (device_time_us - K4A_START_OFFSET_NS / 1000) * 1000``, where ``DateUTC`` is
   the MKV's creation date (written by ``k4arecorder`` from the host clock, whole seconds). A
   file without ``DateUTC`` is placed at the Unix epoch (``log_time`` is then the time since
-  the recording's start). The rule is written in the ``touchrig`` metadata record as
-  ``time_base``;
+  the recording's start). The ``touchrig`` metadata record says ``time_base: real`` (the
+  recording ran on the host's clock) and writes the rule under ``timestamps``;
 - the payloads' own ``timestamp`` is the ``log_time``.
 
 A damaged or truncated recording is imported up to what is whole; :class:`ImportReport` and
@@ -48,6 +48,7 @@ from devices.base import StreamSpec
 from devices.kinect.frames import ReadReport
 from devices.kinect.mkv import MkvRecording
 from devices.kinect.recording import STREAMS, recording_items, stream_specs
+from devices.sessionfile import MD_TOUCHRIG, TIME_BASE_REAL
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +57,7 @@ __all__ = ["PLUGIN", "ImportReport", "import_recording", "log_time_anchor_ns"]
 #: Written as the channels' ``plugin``: the plugin that publishes the same streams live.
 PLUGIN = "kinect-recording"
 
-TIME_BASE = ("imported recording: log_time = the MKV's DateUTC (UTC, ns) + (device time - "
+TIMESTAMPS = ("imported recording: log_time = the MKV's DateUTC (UTC, ns) + (device time - "
              "K4A_START_OFFSET_NS) in ns (the Unix epoch when DateUTC is absent); "
              "publish_time: the recording's device timestamp in ns (us * 1000; the IMU's is "
              "its accelerometer timestamp); payload timestamp: log_time")
@@ -268,14 +269,15 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
                        compression_level=compression_level,
                        compression_threads=compression_threads,
                        library=f"touchrig {__version__} import") as w:
-        w.add_metadata("touchrig", {
+        w.add_metadata(MD_TOUCHRIG, {
             "version": __version__,
             "host": socket.gethostname(),
             "platform": platform.platform(),
             "python": sys.version.split()[0],
             "started_utc": dt.datetime.now(dt.UTC).isoformat(),
             "utc_anchor_ns": str(anchor_ns),
-            "time_base": TIME_BASE,
+            "time_base": TIME_BASE_REAL,
+            "timestamps": TIMESTAMPS,
             "imported_from": str(src),
         })
         stat = src.stat()
