@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 from devices.base import Sample
 from devices.registry import get_plugin
 from devices.sim.scene import TrialSpec
-from tests.device_contract import read_for
+from tests.device_contract import read_and_stop, read_for
 
 INCH_MM = 25.4
 KPA_PER_PSI = 6.894757293168
@@ -81,7 +81,7 @@ def test_ild1402_distances_are_the_manuals_formula_of_the_bytes_on_the_line() ->
         guard = time.monotonic() + 60  # a count, not a time: a loaded host sends late
         while len(wire) < 3000 and time.monotonic() < guard:
             samples += read_for(dev, 0.1)
-        samples += read_for(dev, 0.3)  # what is in flight
+        samples += read_and_stop(dev, 0.3)  # in flight, and what the driver held
         wire = bytearray(wire)  # what was sent while streaming (not the replies at stop)
     assert len(wire) >= 3000
     # hand decoding: a high byte (bit 7 set) then a low byte (bit 7 clear)
@@ -129,7 +129,7 @@ def test_trakstar_positions_are_the_bird_words_on_the_line() -> None:
         guard = time.monotonic() + 60  # a count, not a time
         while len(wire) < 12 * 60 and time.monotonic() < guard:
             got += read_for(dev, 0.1)
-        got += read_for(dev, 0.3)
+        got += read_and_stop(dev, 0.3)  # in flight, and what the driver held
         samples = [s for s in got if s.stream == "pose"]
         wire = bytearray(wire)
     # POSITION/ANGLES: 12 bytes a record, the phasing bit on its first byte only
