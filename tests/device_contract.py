@@ -219,6 +219,15 @@ class DeviceContract:
             declared = {s.name: s for s in dev.describe()}
             dev.start()
             samples = self.read_for(dev, self.READ_S)
+            # a count, not a time: a loaded host reads late, so top up (bounded) until every
+            # rated stream has what READ_S of its nominal rate gives; the rate itself is
+            # checked on device time by each plugin's own tests
+            guard = time.monotonic() + 30
+            while dev.state == "started" and time.monotonic() < guard and any(
+                    sum(x.stream == n for x in samples) < sp.rate_hz * self.READ_S
+                    * (1 - self.RATE_TOLERANCE) - 2
+                    for n, sp in declared.items() if sp.rate_hz is not None):
+                samples += self.read_for(dev, 0.2)
         assert dev.state == "closed"
         by_stream: dict[str, list[Sample]] = defaultdict(list)
         for s in samples:
