@@ -3,7 +3,7 @@
 Run from the repository root (it edits the working tree and restores every file it touched,
 also on Ctrl-C)::
 
-    PYTHONPATH=$PWD .venv/bin/python tests/mutants.py [--only NAME] [--markdown]
+    PYTHONPATH=$PWD .venv/bin/python tests/mutants.py [--only NAME]
 
 A mutant is *killed* when its tests fail with it applied and pass without it (the baseline
 is run too). A mutant whose text is no longer in the source is reported ``not applied``:
