@@ -19,6 +19,14 @@ opened, which builds the same chunk index (damaged chunks skipped and listed in
 :attr:`Session.damaged`); every later read uses it. Both give the same arrays for what is
 readable.
 
+Several topics are read in one pass over the chunks with :meth:`Session.streams`,
+:meth:`Session.times_of` and :meth:`Session.messages_of` (a session's chunks each hold a
+slice of every stream, so one pass per topic decompresses the whole file once per topic).
+Decompressed chunks are also kept in a per-Session cache (least recently used, bounded by
+``cache_bytes``, 256 MiB by default; thread-safe) keyed by the chunk's file offset, so later
+reads of the same Session (the clock refit's times, then the streams) decompress each chunk
+once while the decompressed file fits in the bound.
+
 Payloads are decoded with one decoder per schema (:func:`processing.load.decoder_for`, shared
 and safe under threads). Images (``foxglove.RawImage``, ``CompressedImage``,
 ``CompressedVideo``) stay lazy: their :class:`Stream` holds the times and frame attributes
@@ -31,7 +39,8 @@ import json
 import logging
 import struct
 import threading
-from collections.abc import Iterable, Iterator, Sequence
+from collections import OrderedDict
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
@@ -67,7 +76,8 @@ try:  # several times faster than json on the many small messages of a serial in
 except ImportError:  # pragma: no cover - orjson is a dependency; json gives the same dicts
     _loads = json.loads  # type: ignore[assignment]
 
-__all__ = ["IMAGE_SCHEMAS", "Session", "SessionError", "Stream", "Trial", "open_session"]
+__all__ = ["CHUNK_CACHE_BYTES", "IMAGE_SCHEMAS", "Session", "SessionError", "Stream", "Trial",
+           "open_session"]
 
 #: Schemas whose payloads are images: read lazily.
 IMAGE_SCHEMAS = frozenset({"foxglove.RawImage", "foxglove.CompressedImage",
@@ -75,6 +85,8 @@ IMAGE_SCHEMAS = frozenset({"foxglove.RawImage", "foxglove.CompressedImage",
 _MSG_HEAD = struct.Struct("<HIQQ")
 _HEAD = struct.Struct("<BQ")
 _MSG_OP = int(Opcode.MESSAGE)
+#: Default bound of a Session's cache of decompressed chunks, bytes (256 MiB).
+CHUNK_CACHE_BYTES = 256 * 1024 * 1024
 
 
 class SessionError(ValueError):
@@ -565,6 +577,45 @@ def _gather(data: bytes, k: int, offs: np.ndarray, raw: _Raw, lo: int, hi: int,
         raw.where.extend([(k, a, b) for a, b in zip(starts, ends, strict=True)])
 
 
+class _ChunkCache:
+    """Decompressed chunks by file offset, the least recently used dropped first.
+
+    Holds at most ``max_bytes`` of chunk data, and always the chunk read last (so a bound
+    of 0 keeps one chunk, as consecutive frames of an image stream need). Thread-safe: the
+    lock guards the table only; two threads missing the same chunk at once both decompress
+    it (the same bytes), which costs time, never correctness.
+    """
+
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = max(0, int(max_bytes))
+        self._lock = threading.Lock()
+        self._table: OrderedDict[int, bytes] = OrderedDict()
+        self.nbytes = 0
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, offset: int) -> bytes | None:
+        with self._lock:
+            data = self._table.get(offset)
+            if data is None:
+                self.misses += 1
+                return None
+            self._table.move_to_end(offset)
+            self.hits += 1
+            return data
+
+    def put(self, offset: int, data: bytes) -> None:
+        with self._lock:
+            old = self._table.pop(offset, None)
+            if old is not None:
+                self.nbytes -= len(old)
+            self._table[offset] = data
+            self.nbytes += len(data)
+            while self.nbytes > self.max_bytes and len(self._table) > 1:
+                _, dropped = self._table.popitem(last=False)
+                self.nbytes -= len(dropped)
+
+
 # -- the session ----------------------------------------------------------------------------
 
 
@@ -585,16 +636,23 @@ class Session:
         Metadata records by name (``touchrig``, ``rig``, ``session_summary``, ...).
     attachments
         Attachment names.
+
+    Parameters
+    ----------
+    path
+        The session file.
+    cache_bytes
+        Bound of the cache of decompressed chunks, bytes (default 256 MiB; 0 keeps only the
+        chunk read last).
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, cache_bytes: int = CHUNK_CACHE_BYTES) -> None:
         self.path = Path(path)
-        self._lock = threading.Lock()
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
         self._chunks: list[_ChunkRef] = []
         self._loose: dict[int, list[tuple[int, int, int, bytes]]] = {}
-        self._cache: tuple[int, bytes] | None = None
+        self._cache = _ChunkCache(cache_bytes)
         self._validated: set[int] = set()
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: list[str] = []
@@ -698,11 +756,11 @@ class Session:
     # -- chunks ------------------------------------------------------------------------
 
     def _chunk_data(self, k: int) -> bytes:
-        """Decompressed records of chunk ``k`` (the last one is kept)."""
-        cache = self._cache
-        if cache is not None and cache[0] == k:
-            return cache[1]
+        """Decompressed records of chunk ``k``, from the chunk cache when it is there."""
         ref = self._chunks[k]
+        cached = self._cache.get(ref.offset)
+        if cached is not None:
+            return cached
         with open(self.path, "rb") as f:
             f.seek(ref.offset)
             raw = f.read(ref.length)
@@ -711,7 +769,7 @@ class Session:
                              f"says one is (opcode {raw[:1].hex() or 'none'})")
         _, _, data = chunk_payload(raw[9:], validate_crc=k not in self._validated)
         self._validated.add(k)  # a chunk's CRC is checked once per Session
-        self._cache = (k, data)
+        self._cache.put(ref.offset, data)
         return data
 
     def _offsets(self, k: int, cid: int, data: bytes) -> np.ndarray:
@@ -748,12 +806,15 @@ class Session:
         pairs = np.frombuffer(body, dtype="<u8", count=n // 8, offset=6).reshape(-1, 2)
         return pairs[:, 1].astype(np.int64)
 
-    def _messages(self, cids: set[int], start_ns: int | None, end_ns: int | None,
-                  want: str = "data") -> dict[int, _Raw]:
-        """Raw messages of some channels in [start_ns, end_ns), by log time, per channel.
+    def _messages(self, wants: Mapping[int, str], start_ns: int | None,
+                  end_ns: int | None) -> dict[int, _Raw]:
+        """Raw messages of some channels in [start_ns, end_ns), by log time, per channel,
+        in one pass over the chunks.
 
-        ``want``: ``data`` (payloads), ``where`` (where each payload is) or ``times``.
+        ``wants``: channel id -> ``data`` (payloads), ``where`` (where each payload is) or
+        ``times``.
         """
+        cids = set(wants)
         out: dict[int, _Raw] = {c: _Raw() for c in cids}
         lo = -1 if start_ns is None else start_ns
         hi = (1 << 63) - 1 if end_ns is None else end_ns
@@ -770,9 +831,9 @@ class Session:
                     log.warning("%s: %s", self.path, note)
                 continue
             for cid in here:
-                _gather(data, k, self._offsets(k, cid, data), out[cid], lo, hi, want)
+                _gather(data, k, self._offsets(k, cid, data), out[cid], lo, hi, wants[cid])
         for cid in cids:
-            raw = out[cid]
+            raw, want = out[cid], wants[cid]
             loose = [m for m in self._loose.get(cid, []) if lo <= m[0] < hi]
             if loose:
                 raw.add(np.array([m[0] for m in loose], dtype=np.int64),
@@ -818,20 +879,43 @@ class Session:
         end_ns`` (session time, ns).
 
         Image topics come back lazy (times and frame attributes; decode with
-        :meth:`Stream.frame`).
+        :meth:`Stream.frame`). To read several topics, :meth:`streams` reads them in one
+        pass over the chunks.
 
         Raises
         ------
         SessionError
             When the file has no such topic.
         """
-        ch = self.channel(topic)
+        return self.streams([topic], start_ns=start_ns, end_ns=end_ns)[topic]
+
+    def streams(self, topics: Iterable[str], *, start_ns: int | None = None,
+                end_ns: int | None = None) -> dict[str, Stream]:
+        """Several topics as arrays (each what :meth:`stream` gives), read in one pass over
+        the chunks; optionally only messages with ``start_ns <= log_time < end_ns``
+        (session time, ns).
+
+        Raises
+        ------
+        SessionError
+            When the file has no such topic.
+        """
+        chans = {t: self.channel(t) for t in topics}
+        wants = {ch.id: "where" if self._is_image(ch) else "data" for ch in chans.values()}
+        raws = self._messages(wants, start_ns, end_ns)
+        return {t: self._stream_of(t, ch, raws[ch.id]) for t, ch in chans.items()}
+
+    def _is_image(self, ch: Channel) -> bool:
+        sch = self._schemas.get(ch.schema_id)
+        return sch is not None and sch.name in IMAGE_SCHEMAS and \
+            ch.message_encoding == "protobuf"
+
+    def _stream_of(self, topic: str, ch: Channel, raw: _Raw) -> Stream:
+        """A :class:`Stream` from a channel's raw messages (decoded here)."""
         sch = self._schemas.get(ch.schema_id)
         name = sch.name if sch else ""
-        image = name in IMAGE_SCHEMAS and ch.message_encoding == "protobuf"
-        raw = self._messages({ch.id}, start_ns, end_ns, "where" if image else "data")[ch.id]
         frames = None
-        if image:
+        if self._is_image(ch):
             assert sch is not None
             rows = [_image_row(name, self._payload_at(w, d))
                     for w, d in zip(raw.where, raw.data, strict=True)]
@@ -854,9 +938,7 @@ class Session:
               end_ns: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(log_time_ns, publish_time_ns, sequence)`` of a topic without decoding payloads
         (int64 arrays in log-time order): what the clock refit needs."""
-        ch = self.channel(topic)
-        raw = self._messages({ch.id}, start_ns, end_ns, "times")[ch.id]
-        return raw.log, raw.pub, raw.seq
+        return self.times_of([topic], start_ns=start_ns, end_ns=end_ns)[topic]
 
     def channel_metadata(self, topic: str) -> dict[str, str]:
         """The channel metadata of a topic (device, plugin, nominal rate, units, frame)."""
@@ -903,7 +985,7 @@ class Session:
                     end_ns: int | None = None) -> dict[str, list[tuple[int, Any]]]:
         """``(log_time_ns, decoded payload)`` of several topics, read in one pass."""
         chans = {t: self.channel(t) for t in topics}
-        raws = self._messages({c.id for c in chans.values()}, start_ns, end_ns)
+        raws = self._messages({c.id: "data" for c in chans.values()}, start_ns, end_ns)
         out: dict[str, list[tuple[int, Any]]] = {}
         for topic, ch in chans.items():
             sch = self._schemas.get(ch.schema_id)
@@ -923,7 +1005,7 @@ class Session:
                                                                np.ndarray]]:
         """:meth:`times` of several topics, read in one pass over the chunks."""
         chans = {t: self.channel(t) for t in topics}
-        raws = self._messages({c.id for c in chans.values()}, start_ns, end_ns, "times")
+        raws = self._messages({c.id: "times" for c in chans.values()}, start_ns, end_ns)
         return {t: (raws[c.id].log, raws[c.id].pub, raws[c.id].seq) for t, c in chans.items()}
 
     @property
@@ -967,13 +1049,16 @@ def _event_dict(msg: Any, log_time: int) -> dict[str, Any]:
             "end_ns": msg.end_time.ToNanoseconds(), "kind": meta.pop("kind", ""), **meta}
 
 
-def open_session(path: str | Path) -> Session:
+def open_session(path: str | Path, *, cache_bytes: int = CHUNK_CACHE_BYTES) -> Session:
     """Open a session file (finalized, killed or damaged) for reading as arrays.
 
     Parameters
     ----------
     path
         The ``.mcap`` session file; it is only read.
+    cache_bytes
+        Bound of the Session's cache of decompressed chunks, bytes (default 256 MiB; 0
+        keeps only the chunk read last).
 
     Raises
     ------
@@ -985,4 +1070,4 @@ def open_session(path: str | Path) -> Session:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"{p}: no such session file")
-    return Session(p)
+    return Session(p, cache_bytes=cache_bytes)
