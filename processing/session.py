@@ -427,7 +427,7 @@ def _wire_fields(buf: memoryview | bytes) -> dict[int, Any]:
     return out
 
 
-def _image_row(schema: str, data: bytes) -> dict[str, Any]:
+def _image_row(schema: str, data: bytes | memoryview) -> dict[str, Any]:
     """Timestamp (ns) and frame attributes of an image message, the pixels left alone."""
     names = _IMAGE_FIELDS[schema]
     raw = _wire_fields(data)
@@ -503,13 +503,20 @@ def _raw_image_array(msg: Any) -> np.ndarray:
 
 @dataclass
 class _Raw:
-    """Raw messages of one channel: times, sequence numbers, payloads, where they are."""
+    """Raw messages of one channel: times, sequence numbers, payloads, where they are.
+
+    For an image channel (``image``: its schema name) the payloads are not kept: ``where``
+    says where each is, ``rows`` holds its timestamp and frame attributes, parsed while the
+    chunk was at hand.
+    """
 
     log: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     pub: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     seq: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     data: list[Any] = field(default_factory=list)
     where: list[tuple[int, int, int]] = field(default_factory=list)
+    image: str = ""
+    rows: list[dict[str, Any]] = field(default_factory=list)
     _parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
 
     def add(self, log: np.ndarray, pub: np.ndarray, seq: np.ndarray) -> None:
@@ -530,6 +537,8 @@ class _Raw:
                 self.data = [self.data[i] for i in idx]
             if self.where:
                 self.where = [self.where[i] for i in idx]
+            if self.rows:
+                self.rows = [self.rows[i] for i in idx]
 
 
 def _field(buf: np.ndarray, offs: np.ndarray, at: int, size: int) -> np.ndarray:
@@ -572,9 +581,12 @@ def _gather(data: bytes, k: int, offs: np.ndarray, raw: _Raw, lo: int, hi: int,
     ends = (o + 9 + length).tolist()
     if want == "data":  # bytes slices: cheaper to make and to join than memoryviews
         raw.data.extend([data[a:b] for a, b in zip(starts, ends, strict=True)])
-    else:  # images: where the payload is, not the payload
+    else:  # images: where the payload is and its attributes, not the payload
         raw.data.extend([b""] * len(starts))
         raw.where.extend([(k, a, b) for a, b in zip(starts, ends, strict=True)])
+        view = memoryview(data)
+        raw.rows.extend([_image_row(raw.image, view[a:b])
+                         for a, b in zip(starts, ends, strict=True)])
 
 
 class _ChunkCache:
@@ -724,6 +736,8 @@ class Session:
             except ChunkError as err:
                 state.damaged.append(f"byte {pos}: chunk skipped: {err}")
                 return
+            self._validated.add(len(self._chunks))  # checked by chunk_payload above
+            self._cache.put(pos, data)  # the first read after opening decompresses nothing
             self._chunks.append(_ChunkRef(
                 pos, 9 + len(body), start, end, frozenset(offs), {},
                 {c: np.array(v, dtype=np.int64) for c, v in offs.items()}))
@@ -815,7 +829,8 @@ class Session:
         ``times``.
         """
         cids = set(wants)
-        out: dict[int, _Raw] = {c: _Raw() for c in cids}
+        out: dict[int, _Raw] = {c: _Raw(image=self._schema_of(c) if w == "where" else "")
+                                for c, w in wants.items()}
         lo = -1 if start_ns is None else start_ns
         hi = (1 << 63) - 1 if end_ns is None else end_ns
         for k, ref in enumerate(self._chunks):
@@ -843,6 +858,7 @@ class Session:
                     raw.data.extend(m[3] for m in loose)
                 if want == "where":
                     raw.where.extend((-1, 0, 0) for _ in loose)
+                    raw.rows.extend(_image_row(raw.image, m[3]) for m in loose)
         for raw in out.values():
             raw.finish()
         return out
@@ -905,6 +921,10 @@ class Session:
         raws = self._messages(wants, start_ns, end_ns)
         return {t: self._stream_of(t, ch, raws[ch.id]) for t, ch in chans.items()}
 
+    def _schema_of(self, cid: int) -> str:
+        sch = self._schemas.get(self._channels[cid].schema_id)
+        return sch.name if sch else ""
+
     def _is_image(self, ch: Channel) -> bool:
         sch = self._schemas.get(ch.schema_id)
         return sch is not None and sch.name in IMAGE_SCHEMAS and \
@@ -917,8 +937,7 @@ class Session:
         frames = None
         if self._is_image(ch):
             assert sch is not None
-            rows = [_image_row(name, self._payload_at(w, d))
-                    for w, d in zip(raw.where, raw.data, strict=True)]
+            rows = raw.rows
             frames = _FrameIndex(self, sch, raw.where, topic, raw.data)
         else:
             rows = self._decode_rows(ch, sch, raw.data)
@@ -943,12 +962,6 @@ class Session:
     def channel_metadata(self, topic: str) -> dict[str, str]:
         """The channel metadata of a topic (device, plugin, nominal rate, units, frame)."""
         return dict(self.channel(topic).metadata)
-
-    def _payload_at(self, where: tuple[int, int, int], loose: bytes) -> bytes:
-        k, s, e = where
-        if k < 0:
-            return loose
-        return self._chunk_data(k)[s:e]
 
     def _decode_rows(self, ch: Channel, sch: Schema | None,
                      datas: Sequence[bytes]) -> list[dict[str, Any]]:
