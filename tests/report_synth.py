@@ -59,7 +59,8 @@ def write_session(path: Path, trials: Sequence[SynthTrial], *, validation: list[
     """A session with ``truth`` (contact at ``rate_hz``) and ``mat`` (summary at the same
     frames, over ``mat_s``); the mat's area is ``mat_area(truth area)``."""
     w = SessionWriter(path)
-    ev = w.add_channel(EVENTS_TOPIC, event())
+    data = event()  # the schema registered for the events (it encodes them)
+    ev = w.add_channel(EVENTS_TOPIC, data)
     devices = {}
     if truth_s is not None:
         devices["truth"] = "truth"
@@ -75,7 +76,6 @@ def write_session(path: Path, trials: Sequence[SynthTrial], *, validation: list[
     w.add_metadata(MD_RIG, {"name": "synth", "resolved": json.dumps(rig)})
     for n, p in devices.items():
         w.add_metadata(MD_DEVICE_PREFIX + n, {"plugin": p})
-    data = w.schema_of(EVENTS_TOPIC)
 
     def emit(kind: str, t_s: float, **meta: object) -> None:
         t = T0 + round(t_s * S)
