@@ -788,7 +788,7 @@ def measurements(session: Any, kinds: Mapping[str, str], *, contact: Any = None,
         sync_session`'s ``t_fit_ns``), used instead of the recorded timestamps.
     """
     options = options or {}
-    session = _Refitted(session, refit or {})
+    session = _Refitted(session, refit or {}, _topics_of(session, kinds))
     out: dict[str, Measurement] = {}
     for dev, kind in kinds.items():
         opts = options.get(dev, {})
@@ -815,16 +815,42 @@ def _contact_is_of(contact: Any, dev: str) -> bool:
     return not topic or topic.split("/")[1:2] == [dev]
 
 
-class _Refitted:
-    """A session whose streams carry the offline refit's times in ``t_ns``."""
+#: The topics (by stream name) that each kind of device's measurement reads.
+_STREAMS_OF_KIND: dict[str, tuple[str, ...]] = {
+    "em": ("pose", "transform"), "truth": ("contact", "touch"), "mat": ("summary",),
+    "laser": ("distance",)}
 
-    def __init__(self, session: Any, refit: Mapping[str, Any]) -> None:
+
+def _topics_of(session: Any, kinds: Mapping[str, str]) -> list[str]:
+    """Every topic of the session that :func:`measurements` will read."""
+    from devices.sessionfile import device_topic
+
+    have = set(session.topics)
+    return [t for dev, kind in kinds.items() for name in _STREAMS_OF_KIND.get(kind, ())
+            if (t := device_topic(dev, name)) in have]
+
+
+class _Refitted:
+    """A session whose streams carry the offline refit's times in ``t_ns``.
+
+    ``topics``, when the session has ``streams`` (:meth:`processing.session.Session.
+    streams`), are read up front in one pass over the file's chunks instead of one pass per
+    topic; each is handed out once.
+    """
+
+    def __init__(self, session: Any, refit: Mapping[str, Any],
+                 topics: Sequence[str] = ()) -> None:
         self._s, self._refit = session, refit
         self.topics = session.topics
         self.metadata = session.metadata
+        many = getattr(session, "streams", None)
+        self._read: dict[str, Any] = dict(many(list(topics))) \
+            if topics and callable(many) else {}
 
     def stream(self, topic: str) -> Any:
-        s = self._s.stream(topic)
+        s = self._read.pop(topic, None)
+        if s is None:
+            s = self._s.stream(topic)
         t = self._refit.get(topic)
         if t is not None and len(t) == len(s.t_ns):
             s.t_ns = np.round(np.asarray(t)).astype(np.int64)
