@@ -3,12 +3,16 @@
     PYTHONPATH=$PWD python benchmarks/bench_report.py [--session S.mcap] [--keep DIR]
 
 Without ``--session`` it first simulates ``benchmarks/rigs/sim-report.yaml`` for 10 minutes of
-virtual time (``touchrig simulate``; not timed). Then, in one run:
+virtual time (``touchrig simulate``; not timed). Then, in one run, each on the old reading
+path (``benchmarks/oldpath.py``: one pass over the chunks per topic, no chunk cache) and on
+the current one (``Session.streams``: one pass for all topics, chunks cached per Session):
 
-- baseline: reading every stream the report uses into arrays (``open_session`` +
-  ``Session.stream``), the floor of any report of this session;
+- reading every stream the report uses into arrays, the floor of any report of this session;
 - ``build_report`` in process, per stage (read, sync, validate, figures, write);
-- ``touchrig report`` as a user runs it (a fresh interpreter: imports included), best of 1.
+- ``touchrig report`` as a user runs it (a fresh interpreter: imports included), best of 1,
+  with its CPU time and peak RSS.
+
+``--no-old`` skips the old path.
 
 Contact attributes are included when the session has a camera and a contact file exists
 beside it (``SESSION.contact.mcap``).
@@ -17,12 +21,15 @@ beside it (``SESSION.contact.mcap``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parent.parent
 RIG = REPO / "benchmarks" / "rigs" / "sim-report.yaml"
@@ -44,61 +51,113 @@ def simulate(out: Path, duration_s: float) -> Path:
     return path
 
 
-def baseline(path: Path) -> tuple[float, int]:
+def read_compared(path: Path, old: bool) -> tuple[float, int]:
     """Seconds to read every stream the report compares into arrays, and their samples."""
+    from oldpath import open_old
+
     from processing.session import open_session
 
     t0 = time.perf_counter()
-    s = open_session(path)
-    n = 0
-    for topic in s.topics:
-        if topic.split("/")[-1] in {"pose", "transform", "summary", "distance", "contact",
-                                    "touch"} or topic == "/session/events":
-            n += len(s.stream(topic))
+    s = open_old(path) if old else open_session(path)
+    topics = [t for t in s.topics if t.split("/")[-1] in {
+        "pose", "transform", "summary", "distance", "contact", "touch"}
+        or t == "/session/events"]
+    n = sum(len(st) for st in s.streams(topics).values())
     return time.perf_counter() - t0, n
 
 
+def in_process(session: Path, out: Path, old: bool) -> tuple[float, Any]:
+    from oldpath import old_path
+
+    from processing.report import build_report
+
+    t0 = time.perf_counter()
+    with old_path() if old else contextlib.nullcontext():
+        res = build_report(session, out)
+    return time.perf_counter() - t0, res
+
+
+def cli(session: Path, out: Path, old: bool) -> tuple[float, float, float, str]:
+    """``touchrig report`` in a fresh interpreter: wall s, CPU s (user + sys, workers
+    included), peak RSS MB of its main process, its last line."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, __file__, "--run-cli", "old" if old else "new",
+                        str(session), str(out)], cwd=REPO, env=_env(), capture_output=True,
+                       text=True, check=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    lines = p.stdout.strip().splitlines()
+    rss = float(next(x for x in lines if x.startswith("maxrss_kb ")).split()[1]) / 1024
+    return wall, cpu, rss, next(x for x in reversed(lines) if not x.startswith("maxrss"))
+
+
+def run_cli(mode: str, session: str, out: str) -> int:
+    """The child of :func:`cli`: ``touchrig report`` (on the old path when asked), then its
+    own peak RSS (the forked figure workers are not in it)."""
+    from oldpath import old_path
+
+    from acquire.cli import main as touchrig
+
+    with old_path() if mode == "old" else contextlib.nullcontext():
+        code = touchrig(["report", session, "--out", out])
+    print(f"maxrss_kb {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}")
+    return code
+
+
 def main() -> int:
+    if sys.argv[1:2] == ["--run-cli"]:
+        return run_cli(*sys.argv[2:5])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--session", type=Path, help="an existing session (default: simulate one)")
     ap.add_argument("--duration", type=float, default=600.0, help="virtual s to simulate")
     ap.add_argument("--keep", type=Path, help="folder for the session and reports (default: "
                     "a temporary one)")
+    ap.add_argument("--no-old", action="store_true", help="skip the old reading path")
     args = ap.parse_args()
     work = args.keep or Path(tempfile.mkdtemp(prefix="bench_report_"))
     work.mkdir(parents=True, exist_ok=True)
     session = args.session or simulate(work, args.duration)
-    from processing.report import build_report
-
-    base_s, samples = baseline(session)
-    t0 = time.perf_counter()
-    res = build_report(session, work / "inproc")
-    total = time.perf_counter() - t0
-    import resource
-
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    p = subprocess.run([*TOUCHRIG, "report", str(session), "--out", str(work / "cli")],
-                       cwd=REPO, env=_env(), capture_output=True, text=True, check=True)
-    cli_s = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cli_cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    paths = [False] if args.no_old else [True, False]
+    name = {True: "old", False: "new"}
+    load = [os.getloadavg()[0]]
+    reads = {old: read_compared(session, old) for old in paths}
+    runs = {old: in_process(session, work / f"inproc-{name[old]}", old) for old in paths}
+    clis = {old: cli(session, work / f"cli-{name[old]}", old) for old in paths[::-1]}
+    load.append(os.getloadavg()[0])
+    res = runs[False][1]
     comps = res.metrics["comparisons"]
     ok = sum(c["status"] == "ok" for c in comps)
     figs = res.html.read_text().count("<figure")
-    print(f"session {session.name}: {samples} samples in the compared streams, "
-          f"{len(comps)} compared attributes ({ok} computed), {figs} figures, report "
-          f"{res.html.stat().st_size / 1e6:.2f} MB")
-    print(f"{'what':<44} {'s':>8} {'x baseline':>10}")
-    print(f"{'baseline: read the compared streams':<44} {base_s:8.2f} {1.0:10.2f}")
-    for stage, secs in res.timings_s.items():
-        print(f"{'  build_report: ' + stage:<44} {secs:8.2f} {secs / base_s:10.2f}")
-    print(f"{'build_report, total (in process)':<44} {total:8.2f} {total / base_s:10.2f}")
-    print(f"{'touchrig report (fresh interpreter)':<44} {cli_s:8.2f} {cli_s / base_s:10.2f}")
-    print(f"{'  its CPU time (user + sys, with workers)':<44} {cli_cpu:8.2f}")
-    print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    samples = reads[False][1]
+    print(f"session {session.name} ({session.stat().st_size / 1e6:.1f} MB): {samples} samples "
+          f"in the compared streams, {len(comps)} compared attributes ({ok} computed), "
+          f"{figs} figures, report {res.html.stat().st_size / 1e6:.2f} MB")
+    if not args.no_old:
+        a, b = runs[True][1].metrics["comparisons"], comps
+        same = [x["overall"] for x in a] == [x["overall"] for x in b]
+        print(f"old and new paths give the same comparison figures: {same}")
+    cols = "".join(f" {name[o] + ' s':>8}" for o in paths)
+    print(f"{'what':<46}{cols} {'new / old':>9}")
+
+    def row(what: str, vals: dict[bool, float]) -> None:
+        ratio = f"{vals[False] / vals[True]:9.2f}" if vals.get(True) else ""
+        print(f"{what:<46}" + "".join(f" {vals[o]:8.2f}" for o in paths) + f" {ratio}")
+
+    row("read the compared streams", {o: reads[o][0] for o in paths})
+    for stage in runs[False][1].timings_s:
+        row("  build_report: " + stage,
+            {o: runs[o][1].timings_s.get(stage, float("nan")) for o in paths})
+    row("build_report, total (in process)", {o: runs[o][0] for o in paths})
+    row("touchrig report (fresh interpreter)", {o: clis[o][0] for o in paths})
+    row("  its CPU time (user + sys, with workers)", {o: clis[o][1] for o in paths})
+    row("  its peak RSS, MB (main process)", {o: clis[o][2] for o in paths})
+    print(f"load average during the run: {load[0]:.1f} at the start, {load[1]:.1f} at the end, "
+          f"on {os.cpu_count()} cores")
+    cli_s = clis[False][0]
     print(f"goal: under 60 s on two cores: {'met' if cli_s < 60 else 'NOT met'}")
-    print(p.stdout.strip().splitlines()[-1])
+    print(clis[False][3])
     return 0
 
 
