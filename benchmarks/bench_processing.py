@@ -11,7 +11,12 @@
    Goal: at most 1.1x.
 4. ``touchrig sync`` of a 10-minute session with all instruments, built synthetically with
    ``SessionWriter`` (see :func:`write_full_session`), against reading the same file's
-   messages with mcap's reader (no decoding). Goal: under 10 s.
+   messages with mcap's reader (no decoding), and beside the old reading path
+   (``benchmarks/oldpath.py``: no chunk cache; the truth clocks' pass decompressed the file
+   again). Goal: under 10 s.
+5. Every topic of that session into arrays: ``Session.streams(topics)`` (one pass over the
+   chunks) against the old path (``stream(topic)`` per topic, one pass each, no cache);
+   then the same topics again from the same Session (the chunk cache).
 
 Run: ``PYTHONPATH=$PWD python benchmarks/bench_processing.py [--minutes 10] [--keep DIR]``
 """
@@ -209,34 +214,79 @@ def bare_times(path: Path) -> int:
     return n
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--minutes", type=float, default=10.0)
-    ap.add_argument("--keep", help="keep the synthetic session in this folder")
-    ap.add_argument("--session", help="use this synthetic session (from --keep) instead")
-    args = ap.parse_args()
-    import os
-
-    from dtaidistance import dtw as dtai
+def bench_sync(path: Path, out: Path, minutes: float) -> None:
+    """4. ``touchrig sync --json``, on the old reading path and on the current one."""
+    from oldpath import old_path
 
     from acquire.cli import main as touchrig
-    from processing.align import dtw
-    from processing.resample import resample
+
+    def run_sync() -> int:
+        import contextlib
+        import io
+
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            code = touchrig(["sync", str(path), "--json"])
+        out.write_text(buf.getvalue())
+        return code
+
+    with old_path():
+        t_sync_old, code_old = best_of(run_sync, 1)
+    old_doc = out.read_text()
+    t_sync, code = best_of(run_sync, 1)
+    t_all, n_all = best_of(lambda: bare_times(path), 1)
+    doc = json.loads(out.read_text())
+    worst = max(s.get("sync_error_ms_rms") or 0 for s in doc["streams"])
+    same = json.loads(old_doc)["streams"] == doc["streams"]
+    print(f"4. touchrig sync --json of the {minutes:g}-min session ({len(doc['streams'])} "
+          f"streams): {t_sync:.2f} s (goal < 10 s, exit {code}); old reading path "
+          f"{t_sync_old:.2f} s (exit {code_old}, same JSON: {same}) -> "
+          f"{t_sync / t_sync_old:.2f} of it; mcap reader over its {n_all} messages, "
+          f"undecoded: {t_all:.2f} s; worst sync error {worst:.3f} ms RMS")
+    for s in doc["streams"]:
+        print(f"   {s['topic']:<20} n={s['n']:>7} drift {s['drift_ppm']:8.3f} ppm  error "
+              f"{s.get('sync_error_ms_rms', float('nan')):.3f} ms RMS, "
+              f"{s.get('sync_error_ms_max', float('nan')):.3f} max")
+
+
+def bench_all_topics(path: Path) -> None:
+    """5. Every topic into arrays: ``streams`` against one pass per topic (old path)."""
+    from oldpath import open_old
+
     from processing.session import open_session
 
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    tmp = Path(tempfile.mkdtemp(prefix="bench_processing_"))
-    path = tmp / "full.mcap"
-    if args.session:
-        shutil.copy(args.session, path)
-        print(f"synthetic session {args.session}: {path.stat().st_size / 1e6:.0f} MB")
-    else:
-        t0 = time.perf_counter()
-        counts = write_full_session(path, args.minutes)
-        print(f"synthetic session: {args.minutes:g} min, {sum(counts.values())} messages, "
-              f"{path.stat().st_size / 1e6:.0f} MB, written in {time.perf_counter() - t0:.1f} s")
+    topics = [t for t in open_session(path).topics if t != "/kinect/depth"] + ["/kinect/depth"]
+    gc.collect()
+    t0 = time.perf_counter()
+    so = open_old(path)
+    old = {t: so.streams([t])[t] for t in topics}
+    t_old = time.perf_counter() - t0
+    del old, so
+    gc.collect()
+    t0 = time.perf_counter()
+    sn = open_session(path)
+    new = sn.streams(topics)
+    t_new = time.perf_counter() - t0
+    n_msgs = sum(len(v) for v in new.values())
+    del new
+    gc.collect()
+    t0 = time.perf_counter()
+    sn.streams(topics)
+    t_again = time.perf_counter() - t0
+    c = sn._cache
+    print(f"5. every topic ({len(topics)}, {n_msgs} messages) into arrays: streams() "
+          f"{t_new:.2f} s; old path, one pass per topic {t_old:.2f} s -> {t_new / t_old:.2f} "
+          f"of it; again from the same Session {t_again:.2f} s (cache {c.nbytes / 2**20:.0f} "
+          f"of {c.max_bytes / 2**20:.0f} MiB, {c.hits} hits, {c.misses} misses, "
+          f"{len(sn._chunks)} chunks)")
 
-    # DTW first, before the big reads leave a heap for the collector to walk
+
+def bench_dtw() -> None:
+    """3. ``processing.align.dtw`` against dtaidistance on the same series."""
+    from dtaidistance import dtw as dtai
+
+    from processing.align import dtw
+
     gc.collect()
     rng = np.random.default_rng(0)
     a = np.cumsum(rng.normal(size=3000))
@@ -261,6 +311,32 @@ def main() -> int:
               f"warping_path_fast {t_c * 1e3:.1f} ms -> {t_d / t_c:.3f}x (goal <= 1.1x); "
               f"distance_fast alone {t_f * 1e3:.1f} ms")
 
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--keep", help="keep the synthetic session in this folder")
+    ap.add_argument("--session", help="use this synthetic session (from --keep) instead")
+    args = ap.parse_args()
+    import os
+
+    from processing.resample import resample
+    from processing.session import open_session
+
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    tmp = Path(tempfile.mkdtemp(prefix="bench_processing_"))
+    path = tmp / "full.mcap"
+    if args.session:
+        shutil.copy(args.session, path)
+        print(f"synthetic session {args.session}: {path.stat().st_size / 1e6:.0f} MB")
+    else:
+        t0 = time.perf_counter()
+        counts = write_full_session(path, args.minutes)
+        print(f"synthetic session: {args.minutes:g} min, {sum(counts.values())} messages, "
+              f"{path.stat().st_size / 1e6:.0f} MB, written in {time.perf_counter() - t0:.1f} s")
+
+    bench_dtw()  # first, before the big reads leave a heap for the collector to walk
+
     topic = "/laser/distance"
     t_bare, bare = best_of(lambda: bare_laser(path, topic), 2)
     t_ours, st = best_of(lambda: open_session(path).stream(topic), 2)
@@ -278,29 +354,8 @@ def main() -> int:
           f"(goal < 50 ms); np.interp alone (aliased) {t_interp * 1e3:.1f} ms; "
           f"NaN {int(np.isnan(y).sum())}")
 
-    out = tmp / "sync.json"
-
-    def run_sync() -> int:
-        import contextlib
-        import io
-
-        buf = io.StringIO()
-        with contextlib.redirect_stdout(buf):
-            code = touchrig(["sync", str(path), "--json"])
-        out.write_text(buf.getvalue())
-        return code
-
-    t_sync, code = best_of(run_sync, 1)
-    t_all, n_all = best_of(lambda: bare_times(path), 1)
-    doc = json.loads(out.read_text())
-    worst = max(s.get("sync_error_ms_rms") or 0 for s in doc["streams"])
-    print(f"4. touchrig sync --json of the {args.minutes:g}-min session ({len(doc['streams'])} "
-          f"streams): {t_sync:.2f} s (goal < 10 s, exit {code}); mcap reader over its "
-          f"{n_all} messages, undecoded: {t_all:.2f} s; worst sync error {worst:.3f} ms RMS")
-    for s in doc["streams"]:
-        print(f"   {s['topic']:<20} n={s['n']:>7} drift {s['drift_ppm']:8.3f} ppm  error "
-              f"{s.get('sync_error_ms_rms', float('nan')):.3f} ms RMS, "
-              f"{s.get('sync_error_ms_max', float('nan')):.3f} max")
+    bench_sync(path, tmp / "sync.json", args.minutes)
+    bench_all_topics(path)
     if args.keep:
         Path(args.keep).mkdir(parents=True, exist_ok=True)
         shutil.move(str(path), Path(args.keep) / path.name)
