@@ -522,6 +522,13 @@ class _Raw:
     def add(self, log: np.ndarray, pub: np.ndarray, seq: np.ndarray) -> None:
         self._parts.append((log, pub, seq))
 
+    def extend(self, other: _Raw) -> None:
+        """Append another channel part's messages (not yet finished) after these."""
+        self._parts.extend(other._parts)
+        self.data.extend(other.data)
+        self.where.extend(other.where)
+        self.rows.extend(other.rows)
+
     def finish(self) -> None:
         """Join the parts and put the messages in log-time order (stable)."""
         if self._parts:
@@ -605,6 +612,11 @@ class _ChunkCache:
         self.nbytes = 0
         self.hits = 0
         self.misses = 0
+
+    def __contains__(self, offset: int) -> bool:
+        """Whether a chunk is held (a peek: neither a hit nor a use)."""
+        with self._lock:
+            return offset in self._table
 
     def get(self, offset: int) -> bytes | None:
         with self._lock:
@@ -827,16 +839,27 @@ class Session:
 
         ``wants``: channel id -> ``data`` (payloads), ``where`` (where each payload is) or
         ``times``.
+
+        The chunks held by the chunk cache are visited first, then the others (each part
+        put back in file order): a pass over a file larger than the cache then still finds
+        the cache's share of it there, where a pass in file order would find none (each
+        chunk evicted just before it is needed again).
         """
         cids = set(wants)
         out: dict[int, _Raw] = {c: _Raw(image=self._schema_of(c) if w == "where" else "")
                                 for c, w in wants.items()}
         lo = -1 if start_ns is None else start_ns
         hi = (1 << 63) - 1 if end_ns is None else end_ns
-        for k, ref in enumerate(self._chunks):
+        todo = [k for k, ref in enumerate(self._chunks) if ref.channels & cids
+                and not (ref.end_ns < lo or ref.start_ns >= hi)]
+        held = [k for k in todo if self._chunks[k].offset in self._cache]
+        if held:
+            first = set(held)
+            todo = held + [k for k in todo if k not in first]
+        parts: dict[int, list[tuple[int, _Raw]]] = {c: [] for c in cids}
+        for k in todo:
+            ref = self._chunks[k]
             here = ref.channels & cids
-            if not here or ref.end_ns < lo or ref.start_ns >= hi:
-                continue
             try:
                 data = self._chunk_data(k)
             except (ChunkError, OSError) as err:
@@ -846,9 +869,13 @@ class Session:
                     log.warning("%s: %s", self.path, note)
                 continue
             for cid in here:
-                _gather(data, k, self._offsets(k, cid, data), out[cid], lo, hi, wants[cid])
+                part = _Raw(image=out[cid].image)
+                _gather(data, k, self._offsets(k, cid, data), part, lo, hi, wants[cid])
+                parts[cid].append((k, part))
         for cid in cids:
             raw, want = out[cid], wants[cid]
+            for _, part in sorted(parts[cid], key=itemgetter(0)):
+                raw.extend(part)
             loose = [m for m in self._loose.get(cid, []) if lo <= m[0] < hi]
             if loose:
                 raw.add(np.array([m[0] for m in loose], dtype=np.int64),
