@@ -66,15 +66,17 @@ def read_compared(path: Path, old: bool) -> tuple[float, int]:
     return time.perf_counter() - t0, n
 
 
-def in_process(session: Path, out: Path, old: bool) -> tuple[float, Any]:
+def in_process(session: Path, out: Path, old: bool) -> tuple[float, Any, float]:
+    """``build_report`` in this process: wall s, the result, CPU s of this process (the
+    forked figure workers not included)."""
     from oldpath import old_path
 
     from processing.report import build_report
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with old_path() if old else contextlib.nullcontext():
         res = build_report(session, out)
-    return time.perf_counter() - t0, res
+    return time.perf_counter() - t0, res, time.process_time() - c0
 
 
 def cli(session: Path, out: Path, old: bool) -> tuple[float, float, float, str]:
@@ -102,7 +104,10 @@ def run_cli(mode: str, session: str, out: str) -> int:
 
     with old_path() if mode == "old" else contextlib.nullcontext():
         code = touchrig(["report", session, "--out", out])
-    print(f"maxrss_kb {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}")
+    # VmHWM, not ru_maxrss: the latter keeps the forking parent's peak across exec
+    hwm = next(x for x in Path("/proc/self/status").read_text().splitlines()
+               if x.startswith("VmHWM:"))
+    print(f"maxrss_kb {hwm.split()[1]}")
     return code
 
 
@@ -123,6 +128,7 @@ def main() -> int:
     name = {True: "old", False: "new"}
     load = [os.getloadavg()[0]]
     reads = {old: read_compared(session, old) for old in paths}
+    in_process(session, work / "warm-up", False)  # imports and page cache, not timed
     runs = {old: in_process(session, work / f"inproc-{name[old]}", old) for old in paths}
     clis = {old: cli(session, work / f"cli-{name[old]}", old) for old in paths[::-1]}
     load.append(os.getloadavg()[0])
@@ -150,6 +156,8 @@ def main() -> int:
         row("  build_report: " + stage,
             {o: runs[o][1].timings_s.get(stage, float("nan")) for o in paths})
     row("build_report, total (in process)", {o: runs[o][0] for o in paths})
+    row("  its CPU time (this process; figure workers not in it)",
+        {o: runs[o][2] for o in paths})
     row("touchrig report (fresh interpreter)", {o: clis[o][0] for o in paths})
     row("  its CPU time (user + sys, with workers)", {o: clis[o][1] for o in paths})
     row("  its peak RSS, MB (main process)", {o: clis[o][2] for o in paths})
