@@ -66,6 +66,41 @@ def read_compared(path: Path, old: bool) -> tuple[float, int]:
     return time.perf_counter() - t0, n
 
 
+def stage_cpu(session: Path, old: bool) -> tuple[float, float, float]:
+    """CPU s of this process for the report's reading stages, as ``build_report`` runs
+    them: open + trials, ``sync_session``, ``validate.measurements`` (refitted times)."""
+    from oldpath import open_old
+
+    from processing import validate as V  # noqa: N812
+    from processing.session import open_session
+    from processing.sync import sync_session
+
+    c0 = time.process_time()
+    s = open_old(session) if old else open_session(session)
+    _ = s.trials
+    c1 = time.process_time()
+    r = sync_session(s)
+    c2 = time.process_time()
+    V.measurements(s, V.device_kinds(s), refit={x.topic: x.t_fit_ns for x in r.streams})
+    return c1 - c0, c2 - c1, time.process_time() - c2
+
+
+def stages(session: Path, repeat: int) -> None:
+    """:func:`stage_cpu` on both paths, alternating, best of ``repeat`` each."""
+    best: dict[bool, list[float]] = {}
+    for i in range(2 * repeat):
+        old = bool(i % 2)
+        got = stage_cpu(session, old)
+        best[old] = [min(a, b) for a, b in zip(best.get(old, got), got, strict=True)]
+    print(f"reading stages, CPU s (best of {repeat}, alternating): {'old':>8} {'new':>8} "
+          f"{'new / old':>9}")
+    for k, what in enumerate(["open + trials", "sync_session", "validate.measurements"]):
+        print(f"  {what:<44} {best[True][k]:8.2f} {best[False][k]:8.2f} "
+              f"{best[False][k] / best[True][k]:9.2f}")
+    o, n = sum(best[True]), sum(best[False])
+    print(f"  {'all three':<44} {o:8.2f} {n:8.2f} {n / o:9.2f}")
+
+
 def in_process(session: Path, out: Path, old: bool) -> tuple[float, Any, float]:
     """``build_report`` in this process: wall s, the result, CPU s of this process (the
     forked figure workers not included)."""
@@ -120,10 +155,16 @@ def main() -> int:
     ap.add_argument("--keep", type=Path, help="folder for the session and reports (default: "
                     "a temporary one)")
     ap.add_argument("--no-old", action="store_true", help="skip the old reading path")
+    ap.add_argument("--stages", type=int, metavar="N", help="only the reading stages' CPU "
+                    "time on both paths, alternating, best of N")
     args = ap.parse_args()
     work = args.keep or Path(tempfile.mkdtemp(prefix="bench_report_"))
     work.mkdir(parents=True, exist_ok=True)
     session = args.session or simulate(work, args.duration)
+    if args.stages:
+        print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+        stages(session, args.stages)
+        return 0
     paths = [False] if args.no_old else [True, False]
     name = {True: "old", False: "new"}
     load = [os.getloadavg()[0]]
