@@ -59,7 +59,7 @@ def write_session(path: Path, trials: Sequence[SynthTrial], *, validation: list[
     """A session with ``truth`` (contact at ``rate_hz``) and ``mat`` (summary at the same
     frames, over ``mat_s``); the mat's area is ``mat_area(truth area)``."""
     w = SessionWriter(path)
-    data = event()
+    data = event()  # the schema registered for the events (it encodes them)
     ev = w.add_channel(EVENTS_TOPIC, data)
     devices = {}
     if truth_s is not None:
