@@ -18,13 +18,14 @@ import logging
 import math
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, TypeAlias
+from typing import Any, TypeAlias, TypeVar
 
 from acquire import __version__
 from devices.sessionfile import MD_TOUCHRIG, TIME_BASE_REAL, TIME_BASE_VIRTUAL
 
+_T = TypeVar("_T")
 log = logging.getLogger("touchrig")
 
 __all__ = ["main"]
@@ -357,18 +358,26 @@ def _fmt_time(ns: int | None) -> str:
     return dt.datetime.fromtimestamp(ns / 1e9, dt.UTC).isoformat(timespec="milliseconds")
 
 
+def _read_session(p: Path, read: Callable[[Path], _T],
+                  errors: tuple[type[BaseException], ...]) -> _T | None:
+    """``read(p)``, or None after saying why the file is missing or unreadable."""
+    if not p.is_file():
+        _err(f"{p}: no such session file")
+        return None
+    try:
+        return read(p)
+    except errors as err:
+        _err(f"{p} is not a readable MCAP session file: {err}")
+        return None
+
+
 def print_info(path: str | Path, as_json: bool) -> int:
     """Print a session's summary; 0, or 2 when the file cannot be read at all."""
     from processing.load import scan
 
     p = Path(path)
-    if not p.is_file():
-        _err(f"{p}: no such session file")
-        return 2
-    try:
-        s = scan(p)
-    except Exception as err:
-        _err(f"{p} is not a readable MCAP session file: {err}")
+    s = _read_session(p, scan, (Exception,))
+    if s is None:
         return 2
     if as_json:
         print(json.dumps(s.as_dict(), indent=2))
@@ -462,13 +471,8 @@ def print_sync(path: str | Path, as_json: bool) -> int:
     from processing.sync import sync_session
 
     p = Path(path)
-    if not p.is_file():
-        _err(f"{p}: no such session file")
-        return 2
-    try:
-        r = sync_session(p)
-    except (SessionError, OSError, ValueError) as err:
-        _err(f"{p} is not a readable MCAP session file: {err}")
+    r = _read_session(p, sync_session, (SessionError, OSError, ValueError))
+    if r is None:
         return 2
     if as_json:
         print(json.dumps(r.as_dict(), indent=2))

@@ -117,10 +117,13 @@ def test_record_then_info_and_plain_readers(env, tmp_path: Path) -> None:
 def test_info_on_a_file_that_is_not_a_session(env, tmp_path: Path) -> None:
     bad = tmp_path / "x.mcap"
     bad.write_bytes(b"not an mcap file at all")
-    p = run(["info", str(bad)], env)
-    assert p.returncode == 2 and "x.mcap" in p.stderr
-    p = run(["info", str(tmp_path / "missing.mcap")], env)
-    assert p.returncode == 2 and "no such session file" in p.stderr
+    for cmd in ("info", "sync"):
+        p = run([cmd, str(bad)], env)
+        assert p.returncode == 2 and "x.mcap is not a readable MCAP session file" in p.stderr, (
+            cmd, p.stderr)
+        assert "Traceback" not in p.stderr
+        p = run([cmd, str(tmp_path / "missing.mcap")], env)
+        assert p.returncode == 2 and "no such session file" in p.stderr, (cmd, p.stderr)
 
 
 def test_devices_json(env) -> None:
