@@ -7,7 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from processing.contact import arm_axes, mean_spacing_mm, paper_contact, paper_velocity, touches
+from processing.contact import (
+    arm_axes,
+    mean_spacing_mm,
+    paper_contact,
+    paper_velocity,
+    smoothed_velocity,
+    touches,
+)
 
 
 def _plane(spacing_mm: float = 2.0, n: int = 21) -> tuple[np.ndarray, np.ndarray]:
@@ -87,6 +94,45 @@ def test_velocity_uses_actual_frame_times_and_gaps() -> None:
     p[2] = np.nan
     r = paper_velocity(p, t, (0, 0, -1))
     assert np.isnan(r.v_abs[2]) and np.isnan(r.v_abs[3])
+
+
+def test_smoothed_velocity_is_exact_on_a_cubic_and_has_no_lag() -> None:
+    # a cubic path is reproduced exactly by the cubic Savitzky-Golay fit: its derivative, at
+    # every frame including the ends of the run
+    t = np.arange(20) / 30.0
+    p = np.stack([5 + 30 * t - 40 * t**2 + 25 * t**3, 2 * t, np.full(t.size, 600.0)], axis=1)
+    r = smoothed_velocity(p, t, vertical=(0.0, 0.0, -1.0))
+    v = np.stack([30 - 80 * t + 75 * t**2, np.full(t.size, 2.0), np.zeros(t.size)], axis=1)
+    np.testing.assert_allclose(r.v_abs, np.linalg.norm(v, axis=1), rtol=1e-9, atol=1e-9)
+    # a 3 Hz oscillation: the value at the frame's own time, where eq. 4 is half a frame late
+    t = np.arange(90) / 30.0
+    x = 15.0 * np.sin(2 * np.pi * 3 * t)
+    p = np.stack([x, np.zeros(t.size), np.zeros(t.size)], axis=1)
+    true = 15.0 * 2 * np.pi * 3 * np.cos(2 * np.pi * 3 * t)
+    sg = smoothed_velocity(p, t, (0.0, 0.0, -1.0)).v_lt
+    bd = paper_velocity(p, t, (0.0, 0.0, -1.0)).v_lt
+    # i_lt = (-1, 0, 0) for a camera looking down: the lateral component is -dx/dt
+    err_sg = np.abs(-sg[5:-5] - true[5:-5]).mean()
+    err_bd = np.abs(-bd[5:-5] - true[5:-5]).mean()
+    assert err_sg < 0.1 * np.abs(true).mean() < err_bd
+
+
+def test_smoothed_velocity_runs_split_at_missing_and_dropped_frames() -> None:
+    t = np.array([0, 1, 2, 3, 4, 5, 6, 8, 9, 10, 11]) / 30.0  # frame 7 dropped
+    p = np.zeros((t.size, 3))
+    p[:, 0] = 90.0 * t  # 90 mm/s along x
+    p[3] = np.nan  # the hand lost in frame 3
+    r = smoothed_velocity(p, t, (0.0, 0.0, -1.0))
+    assert np.isnan(r.v_abs[3])
+    # three runs (frames 0-2, 4-6 and the four after the dropped one), each too short for the
+    # 5-frame minimum of a cubic fit, so differentiated by np.gradient: exact on a straight
+    # line, and the dropped frame's wider step is not read as a faster hand
+    np.testing.assert_allclose(np.delete(r.v_abs, 3), 90.0, rtol=1e-9)
+    lone = p.copy()
+    lone[1] = np.nan
+    assert np.isnan(smoothed_velocity(lone, t, (0.0, 0.0, -1.0)).v_abs[0])  # a lone frame
+    with pytest.raises(ValueError, match="window"):
+        smoothed_velocity(p, t, (0.0, 0.0, -1.0), window=6)
 
 
 def test_touch_durations_eq10() -> None:

@@ -4,7 +4,7 @@ Modules
 -------
 :mod:`~processing.contact.equations`
     The paper's equations 1-10 on plain arrays (:func:`paper_contact`, :func:`paper_velocity`,
-    :func:`touches`).
+    :func:`smoothed_velocity`, :func:`touches`).
 :mod:`~processing.contact.handmodel`
     A closed, lawful hand surface from 21 joints (tapered capsules and a palm blended into one
     signed distance field; a watertight mesh by marching cubes).
@@ -29,6 +29,7 @@ from processing.contact.equations import (
     mean_spacing_mm,
     paper_contact,
     paper_velocity,
+    smoothed_velocity,
     touches,
 )
 
@@ -41,5 +42,6 @@ __all__ = [
     "mean_spacing_mm",
     "paper_contact",
     "paper_velocity",
+    "smoothed_velocity",
     "touches",
 ]

@@ -20,22 +20,35 @@ from typing import Any
 
 import numpy as np
 
-from processing.contact.equations import arm_axes, paper_velocity, touches
+from processing.contact.equations import arm_axes, paper_velocity, smoothed_velocity, touches
 from processing.contact.hands import BackendError, FrameView, HandBackend, parse_backend
 from processing.contact.pipeline import STATUSES, ContactProcessor, FrameResult, Options
 from processing.contact.session import CameraFrame, ContactSession, JointTrack, SessionError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["add_arguments", "main_contact", "run_contact"]
+__all__ = ["DEFAULT_METHOD", "DEFAULT_VELOCITY", "METHODS", "VELOCITIES", "add_arguments",
+           "main_contact", "run_contact"]
+
+#: Contact methods: the signed-distance one (the default: its area is the contact patch on the
+#: arm, eq. 3 counts hand vertices and overestimates it several times over) and the paper's.
+METHODS = ("sdf", "paper")
+DEFAULT_METHOD = "sdf"
+#: Velocity estimators: a centred Savitzky-Golay derivative (default: no half-frame lag, noise
+#: averaged) and eq. 4's backward difference (README, "Contact attributes: accuracy").
+VELOCITIES = ("savgol", "paper")
+DEFAULT_VELOCITY = "savgol"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The command's arguments (registered by ``acquire.cli``)."""
     p.add_argument("session", help="session .mcap file with a colour + depth camera")
-    p.add_argument("--method", choices=("paper", "sdf"), default="paper",
-                   help="paper: eq. 1-3 on hand vertices; sdf: the hand's signed distance at "
-                   "the arm points (default: paper)")
+    p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
+                   help="sdf: the hand's signed distance at the arm points (area = the arm's "
+                   "contact patch); paper: eq. 1-3 on hand vertices (default: sdf)")
+    p.add_argument("--velocity", choices=VELOCITIES, default=DEFAULT_VELOCITY,
+                   help="savgol: centred Savitzky-Golay derivative of the MCP over 7 frames; "
+                   "paper: eq. 4's backward difference (default: savgol)")
     p.add_argument("--hand", default="marker",
                    help="marker | joints[:TOPIC] | onnx:MODEL.onnx | mediapipe[:MODEL.task] "
                    "(default: marker)")
@@ -61,8 +74,10 @@ def _output_path(session: Path, out: str | None) -> Path:
     return session.with_name(f"{name}.contact.mcap")
 
 
-def _rows(results: list[FrameResult], rate_hz: float) -> tuple[list[dict[str, Any]], Any]:
-    """Attribute rows with velocities (eq. 4-9) and the touches (eq. 10)."""
+def _rows(results: list[FrameResult], rate_hz: float,
+          velocity: str = DEFAULT_VELOCITY) -> tuple[list[dict[str, Any]], Any]:
+    """Attribute rows with velocities (eq. 4-9; ``velocity``: ``savgol`` or ``paper``) and
+    the touches (eq. 10)."""
     t = np.array([r.t_s for r in results])
     ok = np.array([r.status == "ok" for r in results], dtype=bool)
     mcp = np.array([r.mcp_mm if r.status == "ok" else np.full(3, np.nan) for r in results])
@@ -72,7 +87,8 @@ def _rows(results: list[FrameResult], rate_hz: float) -> tuple[list[dict[str, An
         vert[:] = (0.0, 0.0, -1.0)
     else:
         vert[~good] = vert[good][0]
-    vel = paper_velocity(mcp, t, vert) if len(t) > 1 else None
+    estimate = smoothed_velocity if velocity == "savgol" else paper_velocity
+    vel = estimate(mcp, t, vert) if len(t) > 1 else None
     rows = []
     for i, r in enumerate(results):
         row: dict[str, Any] = {"frame": r.index, "t_s": r.t_s, "status": r.status,
@@ -102,7 +118,8 @@ def _progress(total: int, enabled: bool) -> Any:
     return p, p.add_task("frames", total=total)
 
 
-def run_contact(session_path: str | Path, *, method: str = "paper", hand: str = "marker",
+def run_contact(session_path: str | Path, *, method: str = DEFAULT_METHOD,
+                velocity: str = DEFAULT_VELOCITY, hand: str = "marker",
                 joint_noise_mm: float = 0.0, template_topic: str | None = None, seed: int = 0,
                 out: str | Path | None = None, viz_every: int = 10, progress: bool = False,
                 options: Options | None = None, jobs: int = 1) -> dict[str, Any]:
@@ -119,8 +136,8 @@ def run_contact(session_path: str | Path, *, method: str = "paper", hand: str = 
         raise SessionError(f"{dst}: the output would overwrite the session; give another --out")
     sess = ContactSession(src)
     try:
-        return _run(sess, dst, method, hand, joint_noise_mm, template_topic, seed, viz_every,
-                    progress, options, jobs)
+        return _run(sess, dst, (method, velocity), hand, joint_noise_mm, template_topic, seed,
+                    viz_every, progress, options, jobs)
     finally:
         sess.close()
 
@@ -183,10 +200,14 @@ def _views(sess: ContactSession, backend: HandBackend, track: JointTrack | None,
                 yield fr, view(fr, found.get(fr.time_ns))
 
 
-def _run(sess: ContactSession, dst: Path, method: str, hand: str, noise: float,
+def _run(sess: ContactSession, dst: Path, how: tuple[str, str], hand: str, noise: float,
          template_topic: str | None, seed: int, viz_every: int, progress: bool,
          options: Options | None, jobs: int = 1) -> dict[str, Any]:
     from processing.contact.writer import ContactWriter
+
+    method, velocity = how
+    if velocity not in VELOCITIES:
+        raise SessionError(f"velocity {velocity!r}: choose {' or '.join(VELOCITIES)}")
 
     if template_topic is None and sess.topic_exists("/truth/hand"):
         template_topic = "/truth/hand"
@@ -216,9 +237,10 @@ def _run(sess: ContactSession, dst: Path, method: str, hand: str, noise: float,
     t_proc = time.perf_counter() - t0
     if not results:
         raise SessionError(f"{sess.path}: the camera stream has no frames")
-    rows, tch = _rows(results, sess.rate_hz)
+    rows, tch = _rows(results, sess.rate_hz, velocity)
     meta = {k: json.dumps(v) if not isinstance(v, str) else v
             for k, v in proc.describe().items()}
+    meta["velocity"] = velocity
     meta["source"] = str(sess.path)
     meta["camera"] = sess.depth_channel.topic
     cam_frame = sess.depth_channel.metadata.get("frame_id", "") or f"{sess.device}/depth"
@@ -228,7 +250,8 @@ def _run(sess: ContactSession, dst: Path, method: str, hand: str, noise: float,
     finally:
         w.close()
     counts = Counter(r.status for r in results)
-    return {"session": str(sess.path), "out": str(dst), "method": method, "hand": hand,
+    return {"session": str(sess.path), "out": str(dst), "method": method,
+            "velocity": velocity, "hand": hand,
             "frames": len(results), "statuses": {s: counts.get(s, 0) for s in STATUSES},
             "contact_frames": int(sum(1 for r in results if r.contact)),
             "touches": [{"start_s": x.start_s, "stop_s": x.stop_s, "n_frames": x.n_frames,
@@ -263,7 +286,8 @@ def _write(w: Any, results: list[FrameResult], rows: list[dict[str, Any]], tch: 
 def main_contact(args: argparse.Namespace) -> int:
     """``touchrig contact``: exit 0 when done, 2 when the session cannot be processed."""
     try:
-        summary = run_contact(args.session, method=args.method, hand=args.hand,
+        summary = run_contact(args.session, method=args.method, velocity=args.velocity,
+                              hand=args.hand,
                               joint_noise_mm=args.joint_noise_mm,
                               template_topic=args.template_topic, seed=args.seed,
                               out=args.out, viz_every=args.viz_every, jobs=args.jobs,

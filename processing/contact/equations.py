@@ -36,6 +36,7 @@ __all__ = [
     "mean_spacing_mm",
     "paper_contact",
     "paper_velocity",
+    "smoothed_velocity",
     "touches",
 ]
 
@@ -258,11 +259,94 @@ def paper_velocity(mcp_mm: np.ndarray, t_s: np.ndarray, vertical: Sequence[float
         if np.any(dt <= 0):
             raise ValueError("frame times must increase")
         vel[1:] = np.diff(p, axis=0) / dt[:, None]
+    return _on_axes(vel, vertical, camera_y)
+
+
+def _on_axes(vel: np.ndarray, vertical: Sequence[float] | np.ndarray,
+             camera_y: Sequence[float] | np.ndarray) -> PaperVelocity:
+    """Eq. 4-9's magnitude and arm-axis components of (N, 3) velocities."""
     i_vt, i_lg, i_lt = arm_axes(vertical, camera_y)
     if i_vt.ndim == 1:
-        i_vt, i_lg, i_lt = (np.broadcast_to(a, p.shape) for a in (i_vt, i_lg, i_lt))
+        i_vt, i_lg, i_lt = (np.broadcast_to(a, vel.shape) for a in (i_vt, i_lg, i_lt))
     return PaperVelocity(np.linalg.norm(vel, axis=1), np.sum(vel * i_vt, axis=1),
                          np.sum(vel * i_lg, axis=1), np.sum(vel * i_lt, axis=1))
+
+
+def _runs(ok: np.ndarray, t: np.ndarray, gap_factor: float = 1.5) -> list[tuple[int, int]]:
+    """[start, stop) of the runs of ``ok`` frames that have no time gap (a dropped frame:
+    a step over ``gap_factor`` times the median step) inside them."""
+    if len(t) > 1:
+        step = np.diff(t)
+        dt = float(np.median(step))
+        cut = np.concatenate([[False], step > gap_factor * dt])
+    else:
+        cut = np.zeros(len(t), dtype=bool)
+    out, start = [], None
+    for i, good in enumerate(ok):
+        if start is not None and (not good or cut[i]):
+            out.append((start, i))
+            start = None
+        if good and start is None:
+            start = i
+    if start is not None:
+        out.append((start, len(ok)))
+    return out
+
+
+def smoothed_velocity(mcp_mm: np.ndarray, t_s: np.ndarray,
+                      vertical: Sequence[float] | np.ndarray,
+                      camera_y: Sequence[float] | np.ndarray = (0.0, 1.0, 0.0), *,
+                      window: int = 7, order: int = 3) -> PaperVelocity:
+    """Hand velocity of equations 5-9 with eq. 4's difference replaced by a centred
+    Savitzky-Golay derivative (``scipy.signal.savgol_filter``).
+
+    Eq. 4's backward difference is the velocity half a frame earlier than the frame it is
+    given to (16.7 ms at 30 fps: most of the error on taps and shaking) and doubles the
+    position noise at every frame (1 mm of marker noise is ~40 mm/s of speed). A cubic fitted
+    over ``window`` frames (7: 233 ms at 30 fps) and differentiated at its centre has no lag,
+    passes the motion up to about 6 Hz and averages the noise away. It is applied to each run
+    of frames with a position and no dropped frame; a run shorter than ``window`` uses the
+    longest odd window it has (at least ``order`` + 2 frames), a run of 2 to ``order`` + 1
+    frames ``numpy.gradient``, a lone frame gets NaN.
+
+    Parameters
+    ----------
+    mcp_mm
+        (N, 3) middle MCP joint per camera frame, mm (NaN rows where the hand was not found).
+    t_s
+        (N,) frame times, s, increasing.
+    vertical, camera_y
+        As :func:`paper_velocity`.
+    window, order
+        Savitzky-Golay window (odd, frames) and polynomial order.
+
+    Returns
+    -------
+    PaperVelocity
+        ``v_abs``, ``v_vt``, ``v_lg``, ``v_lt``, (N,) each, mm/s.
+    """
+    from scipy.signal import savgol_filter
+
+    p = np.asarray(mcp_mm, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+    if len(t) != len(p):
+        raise ValueError(f"{len(p)} MCP positions but {len(t)} times")
+    if window < 3 or window % 2 == 0 or not 1 <= order < window:
+        raise ValueError(f"Savitzky-Golay window {window} and order {order}: the window must "
+                         "be odd and at least 3 frames, the order from 1 to window - 1")
+    if len(t) > 1 and np.any(np.diff(t) <= 0):
+        raise ValueError("frame times must increase")
+    vel = np.full_like(p, np.nan)
+    for a, b in _runs(np.all(np.isfinite(p), axis=1), t):
+        n = b - a
+        w = min(window, n if n % 2 else n - 1)
+        if w >= order + 2:
+            dt = float(np.mean(np.diff(t[a:b])))
+            vel[a:b] = savgol_filter(p[a:b], w, order, deriv=1, delta=dt, axis=0,
+                                     mode="interp")
+        elif n >= 2:
+            vel[a:b] = np.gradient(p[a:b], t[a:b], axis=0)
+    return _on_axes(vel, vertical, camera_y)
 
 
 @dataclass(frozen=True)

@@ -62,7 +62,7 @@ STATUSES = ("ok", "no_arm", "no_hand", "depth_hole", "hand_out_of_reach", "no_de
 class Options:
     """Settings of the pipeline (mm, s, degrees)."""
 
-    method: str = "paper"
+    method: str = "sdf"
     roi: cloud.Roi = field(default_factory=cloud.Roi)
     voxel_mm: float = 2.5
     pixel_stride: int = 1
