@@ -22,7 +22,7 @@ from itertools import chain
 
 import numpy as np
 
-__all__ = ["Alignment", "Lag", "dtw", "lag", "pearson_at", "xcorr_lag", "zscore"]
+__all__ = ["Alignment", "Lag", "dtw", "lag", "lag_at_times", "pearson_at", "xcorr_lag", "zscore"]
 
 
 class Alignment:
@@ -229,3 +229,75 @@ def lag(a: np.ndarray, b: np.ndarray, rate_hz: float, max_lag_s: float | None = 
         lags = lags[np.abs(lags) <= max_lag_s * rate_hz]
     k, r = xcorr_lag(zscore(x), zscore(y), lags)
     return Lag(k / rate_hz, k, r)
+
+
+def lag_at_times(t_a_s: np.ndarray, a: np.ndarray, t_b_s: np.ndarray, b: np.ndarray,
+                 max_lag_s: float, *, step_s: float = 0.001, min_samples: int = 30) -> Lag:
+    """The delay of ``b`` against ``a``, each on its own times, with gaps (NaN) allowed.
+
+    For every candidate lag ``d`` (``-max_lag_s`` to ``max_lag_s`` in ``step_s``), ``a`` is
+    interpolated linearly at ``t_b - d`` and correlated (Pearson) with ``b`` over the samples
+    where both are finite and ``t_b - d`` lies between two samples of ``a`` at most three of
+    its median steps apart; the best lag is refined by a parabola through its neighbours. Use
+    it for a constant latency between two instruments measuring the same motion at different
+    rates (a 30 fps camera against a 240 Hz tracker).
+
+    Parameters
+    ----------
+    t_a_s, a
+        Times (s, increasing) and values of the reference.
+    t_b_s, b
+        Times (s, increasing) and values of the delayed series (same units as ``a``).
+    max_lag_s
+        Largest delay searched either way, s.
+    step_s
+        Step of the search, s.
+    min_samples
+        Fewest overlapping samples a candidate lag needs.
+
+    Returns
+    -------
+    Lag
+        ``lag_s`` (``b(t) ~ a(t - lag_s)``), ``lag_samples`` in ``b``'s median step, and the
+        correlation at the best step.
+
+    Raises
+    ------
+    ValueError
+        When no candidate lag has ``min_samples`` overlapping finite samples, or a series is
+        constant there.
+    """
+    ta, va = np.asarray(t_a_s, dtype=np.float64), np.asarray(a, dtype=np.float64)
+    tb, vb = np.asarray(t_b_s, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    keep = np.isfinite(va) & np.isfinite(ta)
+    ta, va = ta[keep], va[keep]
+    keep = np.isfinite(vb) & np.isfinite(tb)
+    tb, vb = tb[keep], vb[keep]
+    if ta.size < 2 or tb.size < min_samples:
+        raise ValueError(f"lag_at_times: {ta.size} and {tb.size} finite samples; need at "
+                         f"least 2 and {min_samples}")
+    longest = 3.0 * float(np.median(np.diff(ta)))
+    lags = np.arange(-max_lag_s, max_lag_s + step_s / 2, step_s)
+    r = np.full(lags.size, np.nan)
+    for k, d in enumerate(lags):
+        q = tb - d
+        i = np.searchsorted(ta, q)
+        ok = (i > 0) & (i < ta.size)
+        ok[ok] &= (ta[i[ok]] - ta[i[ok] - 1]) <= longest
+        if np.count_nonzero(ok) < min_samples:
+            continue
+        x, y = np.interp(q[ok], ta, va), vb[ok]
+        if np.ptp(x) > 0 and np.ptp(y) > 0:
+            r[k] = float(np.corrcoef(x, y)[0, 1])
+    if not np.any(np.isfinite(r)):
+        raise ValueError("lag_at_times: no lag within the range has enough overlapping, "
+                         "varying samples")
+    k = int(np.nanargmax(r))
+    frac = 0.0
+    if 0 < k < lags.size - 1 and np.isfinite(r[k - 1]) and np.isfinite(r[k + 1]):
+        den = r[k - 1] - 2 * r[k] + r[k + 1]
+        if den < 0:
+            frac = 0.5 * (r[k - 1] - r[k + 1]) / den
+    lag_s = float(lags[k] + frac * step_s)
+    return Lag(lag_s, lag_s / float(np.median(np.diff(tb))) if tb.size > 1 else 0.0,
+               float(r[k]))

@@ -51,6 +51,7 @@ __all__ = [
     "Measurement",
     "Trial",
     "compare",
+    "correct_camera_latency",
     "specs_from_rig",
     "validate",
 ]
@@ -805,6 +806,77 @@ def measurements(session: Any, kinds: Mapping[str, str], *, contact: Any = None,
             m = camera_measurement(contact, dev)
         if m is not None:
             out[dev] = m
+    return out
+
+
+#: Motion references for a camera's latency, in order of preference: a real instrument
+#: first (what a lab has), the truth of a simulated session only when there is none.
+LATENCY_REFERENCES = ("em", "truth")
+#: Largest camera latency searched, s, and the least correlation at which it is applied.
+LATENCY_MAX_S = 0.25
+LATENCY_MIN_R = 0.6
+
+
+def correct_camera_latency(ms: Mapping[str, Measurement], *, max_lag_s: float = LATENCY_MAX_S,
+                           min_r: float = LATENCY_MIN_R) -> list[dict[str, Any]]:
+    """Estimate each camera's constant timestamp latency from motion and take it out.
+
+    A camera's frame timestamps are its device clock mapped onto session time by the lower
+    envelope of the arrivals (:mod:`processing.sync`): they carry the constant part of the
+    delay from exposure to the host (readout, depth engine, USB), which no clock fit can see
+    (35 ms in the Azure Kinect emulator). The paper's comparisons are frame by frame, so a
+    camera 35 ms late against the EM tracker reads as a velocity error of 35 ms times the
+    acceleration: tens of mm/s on taps and shaking. The latency is estimated as the lag that
+    best correlates the camera's hand speed with the reference's (:func:`processing.align.
+    lag_at_times`, over the whole session, within ``max_lag_s``), the reference being the
+    first of :data:`LATENCY_REFERENCES` present; when the correlation reaches ``min_r`` and
+    the lag is inside the search range, the camera's times (and touch onsets) are moved back
+    by it, in place.
+
+    Returns
+    -------
+    list of dict
+        Per camera: ``device``, ``against``, ``latency_ms`` (None when not estimated),
+        ``correlation``, ``applied`` and ``problem`` (why it was not applied, else "").
+    """
+    from processing.align import lag_at_times
+
+    speed = ATTRIBUTES["velocity"][0][0]
+    refs = [m for kind in LATENCY_REFERENCES for m in ms.values()
+            if m.kind == kind and np.isfinite(m.values.get(speed, np.zeros(0))).any()]
+    out = []
+    for cam in (m for m in ms.values() if m.kind == "camera"):
+        row: dict[str, Any] = {"device": cam.device, "against": None, "latency_ms": None,
+                               "correlation": None, "applied": False, "problem": ""}
+        out.append(row)
+        if not refs:
+            row["problem"] = "no motion reference (an EM tracker or the truth) in the session"
+            continue
+        ref = refs[0]
+        row["against"] = ref.device
+        t0 = int(min(ref.t_ns[0], cam.t_ns[0])) if len(ref.t_ns) and len(cam.t_ns) else 0
+        try:
+            lag = lag_at_times((ref.t_ns - t0) / 1e9, ref.values[speed],
+                               (cam.t_ns - t0) / 1e9, cam.values[speed], max_lag_s)
+        except ValueError as err:
+            row["problem"] = f"not estimated: {err}"
+            continue
+        row["latency_ms"], row["correlation"] = lag.lag_s * 1e3, lag.correlation
+        if lag.correlation < min_r:
+            row["problem"] = (f"not applied: the hand speeds correlate at r = "
+                              f"{lag.correlation:.2f} only (at least {min_r} needed)")
+        elif abs(lag.lag_s) >= max_lag_s - 0.002:
+            row["problem"] = (f"not applied: the best lag is at the edge of the search "
+                              f"(+-{max_lag_s * 1e3:.0f} ms)")
+        else:
+            shift = round(lag.lag_s * 1e9)
+            cam.t_ns = cam.t_ns - shift
+            if cam.onsets_ns is not None:
+                cam.onsets_ns = cam.onsets_ns - shift
+            row["applied"] = True
+            cam.notes.append(f"{cam.device}: timestamps {lag.lag_s * 1e3:+.1f} ms late against "
+                             f"{ref.device}'s motion (r = {lag.correlation:.2f}); corrected in "
+                             "every comparison")
     return out
 
 

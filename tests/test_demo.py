@@ -42,11 +42,27 @@ def test_demo_ends_with_its_validation_report(demo) -> None:
     # the same numbers on any machine)
     for cid in ("em-velocity-velocity-abs-mm-s", "laser-depth-depth-mm", "mat-area-area-mm2"):
         assert comps[cid]["within_tolerance"] is True, (cid, comps[cid]["overall"])
-    # the camera's comparisons are made (their agreement is the contact stage's accuracy)
+    # the camera's comparisons are made, and the camera agrees with the instruments within
+    # the rig's tolerances (velocity 20 mm/s, area 600 mm^2, depth 2 mm: issue 12)
     for cid in ("velocity-velocity-abs-mm-s", "area-area-mm2", "depth-depth-mm",
                 "force-depth-depth-mm", "kinect-area-truth-area-mm2"):
         assert comps[cid]["status"] == "ok", (cid, comps[cid]["problem"])
         assert comps[cid]["overall"]["n"] > 0
+    for cid in ("velocity-velocity-abs-mm-s", "velocity-velocity-vertical-mm-s",
+                "velocity-velocity-longitudinal-mm-s", "velocity-velocity-lateral-mm-s",
+                "area-area-mm2", "depth-depth-mm"):
+        assert comps[cid]["within_tolerance"] is True, (cid, comps[cid]["overall"])
+    # ... and with the truth, by the same tolerances
+    for cid, tol in (("kinect-velocity-truth-velocity-abs-mm-s", 20.0),
+                     ("kinect-area-truth-area-mm2", 600.0),
+                     ("kinect-depth-truth-depth-mm", 2.0)):
+        assert comps[cid]["overall"]["mae"] <= tol, (cid, comps[cid]["overall"])
+    # the camera's constant latency (the emulator declares 35 ms after mid-exposure) was
+    # found from the hand's motion against the EM tracker and taken out
+    (lat,) = metrics["sync"]["camera_latency"]
+    assert lat["device"] == "kinect" and lat["against"] == "em" and lat["applied"] is True
+    assert 20.0 < lat["latency_ms"] < 45.0 and lat["correlation"] > 0.8
+    assert "camera-latency" in report.read_text()
 
 
 def test_demo_writes_a_session_and_describes_it(demo) -> None:

@@ -129,7 +129,8 @@ def _contact(session_path: Path, session: Any, kinds: Mapping[str, str],
             raise FileNotFoundError(f"{path}: no such contact-attributes file")
         c = _open(path)
         how = c.metadata.get("contact", {})
-        return c, str(path) + (f" (method {how['method']}, hand {how['hand']})"
+        return c, str(path) + (f" (method {how['method']}, hand {how['hand']}, velocity "
+                               f"{how.get('velocity', 'paper')})"
                                if "method" in how and "hand" in how else "")
     if not cameras:
         return None, ""
@@ -149,7 +150,8 @@ def _contact(session_path: Path, session: Any, kinds: Mapping[str, str],
         notes.append(f"the camera's contact attributes could not be computed: {err}")
         return None, ""
     notes.append(f"contact attributes computed for this report ({summary.get('frames')} "
-                 f"frames, hand backend marker, method paper) into {path}")
+                 f"frames, hand backend {summary.get('hand')}, method {summary.get('method')}, "
+                 f"velocity {summary.get('velocity')}) into {path}")
     return _open(path), f"{path} (computed)"
 
 
@@ -268,10 +270,36 @@ def _sync_section(rep: Report, sync: dict[str, Any]) -> None:
             cells[-1] = Cell(f"{st['dropped']} in {len(st['drops'])} gaps ({fmt(lost)} s)")
         rows.append(Row(cells))
     rep.add_table(sec, ["stream", *(h for _, h in keys)], rows, id_="sync-table")
+    _latency_table(rep, sec, sync)
     fig = F.sync_figure(sync.get("streams", []))
     if fig is not None:
         rep.add_figure(sec, fig, "Clock refit residual and sync error per stream",
                        id_="sync-figure")
+
+
+def _latency_table(rep: Report, sec: Any, sync: dict[str, Any]) -> None:
+    """Each camera's constant latency, estimated from the hand's motion (validate's
+    ``correct_camera_latency``), beside what a simulated camera declares."""
+    rows_in = sync.get("camera_latency") or []
+    if not rows_in:
+        return
+    rep.add_text(sec, "A camera's timestamps carry the constant delay from exposure to the host, "
+                 "which no clock refit sees; it is estimated as the lag that best correlates "
+                 "the camera's hand speed with the reference's, and taken out of every "
+                 "comparison of the camera.", cls="note")
+    declared = {st["topic"].split("/")[1]: st.get("latency_ms")
+                for st in sync.get("streams", []) if st.get("topic", "").count("/") >= 2}
+    rows = []
+    for i, r in enumerate(rows_in):
+        rows.append(Row([Cell(r["device"]), Cell(r.get("against") or "-"),
+                         Cell.of(r.get("latency_ms"), f"sync.camera_latency.{i}.latency_ms"),
+                         Cell.of(r.get("correlation"), f"sync.camera_latency.{i}.correlation"),
+                         Cell.of(declared.get(r["device"])),
+                         Cell("yes" if r.get("applied") else "no"),
+                         Cell(r.get("problem") or "")]))
+    rep.add_table(sec, ["camera", "against", "latency (ms)", "correlation r",
+                        "declared by the emulator (ms)", "corrected", "note"], rows,
+                  id_="camera-latency")
 
 
 def _summary(rep: Report, comps: list[dict[str, Any]]) -> None:
@@ -408,6 +436,7 @@ def _analyse(session_path: Path, contact_path: Path | None, out_dir: Path, timer
         sync, refit = _sync(session, notes)
     with timer("read"):
         ms = V.measurements(session, kinds, contact=contact, options=dev_opts, refit=refit)
+        sync["camera_latency"] = V.correct_camera_latency(ms)
     for m in ms.values():
         notes += m.notes
     missing = {d: "its contact attributes were not computed (" + (
