@@ -623,12 +623,15 @@ def _floats(stream: Any, name: str, n: int) -> FloatArray:
 
 
 def em_velocity(t_ns: NDArray[np.int64], position_arm_mm: FloatArray, *,
-                smooth_s: float = 0.1) -> dict[str, FloatArray]:
+                smooth_s: float = 0.15, order: int = 4) -> dict[str, FloatArray]:
     """Velocity attributes (mm/s) from EM positions in the arm frame (mm), per sample.
 
-    The derivative is a Savitzky-Golay filter (order 2) over ``smooth_s``: differencing the
+    The derivative is a Savitzky-Golay filter of ``order`` over ``smooth_s``: differencing the
     tracker's 1.4 mm RMS position noise sample by sample at 240 Hz would give ~100 mm/s of
-    velocity noise. Components in the arm axes: lateral x, longitudinal y, vertical z; the
+    velocity noise. Order 4 over 0.15 s keeps a 6 Hz shake (order 2 over 0.1 s, the previous
+    default, lost a third of its speed: MAE against the truth 36-49 mm/s on shaking, 15-22
+    with these) at 3-9 mm/s of noise on holds and presses; all gestures, three seeds: 9.8-10.5
+    mm/s against 13.8-15.3. Components in the arm axes: lateral x, longitudinal y, vertical z; the
     components are compared as absolute values (the paper's "absolute mean value of each
     velocity attribute").
     """
@@ -638,9 +641,11 @@ def em_velocity(t_ns: NDArray[np.int64], position_arm_mm: FloatArray, *,
     if n < 5:
         return {a: np.full(n, np.nan) for a, _ in ATTRIBUTES["velocity"]}
     dt = float(np.median(np.diff(t_ns))) / 1e9
-    win = max(5, round(smooth_s / dt) | 1)
+    win = max(order + 3, round(smooth_s / dt)) | 1
     win = min(win, n if n % 2 else n - 1)
-    v = savgol_filter(position_arm_mm, win, 2, deriv=1, delta=dt, axis=0)
+    if win <= order:
+        return {a: np.full(n, np.nan) for a, _ in ATTRIBUTES["velocity"]}
+    v = savgol_filter(position_arm_mm, win, order, deriv=1, delta=dt, axis=0)
     return {"velocity_abs_mm_s": np.linalg.norm(v, axis=1),
             "velocity_vertical_mm_s": np.abs(v[:, 2]),
             "velocity_longitudinal_mm_s": np.abs(v[:, 1]),
@@ -674,7 +679,7 @@ def _em(session: Any, dev: str, options: Mapping[str, Any]) -> Measurement | Non
     p_arm = rot.apply(p) + trans
     ok = np.all(np.isfinite(p_arm), axis=1)
     t = np.asarray(s.t_ns, dtype=np.int64)[ok]
-    vals = em_velocity(t, p_arm[ok], smooth_s=float(options.get("smooth_s", 0.1)))
+    vals = em_velocity(t, p_arm[ok], smooth_s=float(options.get("smooth_s", 0.15)))
     return Measurement(dev, "em", t, vals, rate_hz=_rate(t), notes=notes)
 
 
