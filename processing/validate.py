@@ -165,6 +165,10 @@ def specs_from_rig(validation: Iterable[Mapping[str, Any]], kinds: Mapping[str, 
         -> list[ComparisonSpec]:
     """The declared comparisons, plus each device against the truth in a simulated session.
 
+    A device's comparison with the truth takes the tolerance of the first declared comparison
+    that measures the same device and quantity with one (the camera's velocity against the EM
+    tracker's 20 mm/s holds for the camera against the truth too); without one it has none.
+
     Parameters
     ----------
     validation
@@ -188,7 +192,9 @@ def specs_from_rig(validation: Iterable[Mapping[str, Any]], kinds: Mapping[str, 
                 continue
             for q in sorted(MEASURES[kind] & MEASURES["truth"]):
                 if (truth, dev, q) not in have:
-                    specs.append(ComparisonSpec(f"{dev}-{q}-truth", truth, dev, q,
+                    tol = next((s.tolerance for s in specs if s.declared and s.measured == dev
+                                and s.quantity == q and s.tolerance is not None), None)
+                    specs.append(ComparisonSpec(f"{dev}-{q}-truth", truth, dev, q, tol,
                                                 declared=False))
     return specs
 

@@ -39,7 +39,7 @@ protocol:
 # did; tolerance: the largest acceptable mean absolute error, in the quantity's unit (mm/s,
 # mm^2, mm): the paper's figures (velocity 1-2 cm/s, area 2-6 cm^2 for presses and 11 cm^2 for
 # holding; depth damped) and the instruments' data sheets. Every device is also compared
-# with the truth (the camera without a declared tolerance).
+# with the truth (the camera by the tolerances of its comparisons above).
 validation:
   - {name: velocity, reference: em, measured: kinect, quantity: velocity, tolerance: 20}
   - {name: area, reference: mat, measured: kinect, quantity: area, tolerance: 600}

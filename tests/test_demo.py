@@ -52,11 +52,13 @@ def test_demo_ends_with_its_validation_report(demo) -> None:
                 "velocity-velocity-longitudinal-mm-s", "velocity-velocity-lateral-mm-s",
                 "area-area-mm2", "depth-depth-mm"):
         assert comps[cid]["within_tolerance"] is True, (cid, comps[cid]["overall"])
-    # ... and with the truth, by the same tolerances
+    # ... and with the truth, by the same tolerances (taken over from those comparisons)
     for cid, tol in (("kinect-velocity-truth-velocity-abs-mm-s", 20.0),
                      ("kinect-area-truth-area-mm2", 600.0),
                      ("kinect-depth-truth-depth-mm", 2.0)):
-        assert comps[cid]["overall"]["mae"] <= tol, (cid, comps[cid]["overall"])
+        assert comps[cid]["tolerance"] == tol
+        assert comps[cid]["within_tolerance"] is True, (cid, comps[cid]["overall"])
+        assert comps[cid]["overall"]["mae"] <= tol
     # the camera's constant latency (the emulator declares 35 ms after mid-exposure) was
     # found from the hand's motion against the EM tracker and taken out
     (lat,) = metrics["sync"]["camera_latency"]

@@ -1,5 +1,6 @@
-"""A camera's constant latency found from motion: `processing.align.lag_at_times` and
-`processing.validate.correct_camera_latency` on series whose delay is known by construction."""
+"""The camera in the validation: its constant latency found from motion
+(`processing.align.lag_at_times`, `processing.validate.correct_camera_latency`, on series whose
+delay is known by construction), and the tolerances its comparisons with the truth take over."""
 
 from __future__ import annotations
 
@@ -77,3 +78,20 @@ def test_camera_latency_without_a_motion_reference_says_so() -> None:
     (row,) = correct_camera_latency({"mat": mat, "kinect": cam})
     assert row["applied"] is False and row["latency_ms"] is None
     assert "no motion reference" in row["problem"]
+
+
+def test_a_device_against_the_truth_takes_its_declared_tolerance() -> None:
+    from processing.validate import specs_from_rig
+
+    kinds = {"kinect": "camera", "em": "em", "mat": "mat", "truth": "truth"}
+    specs = {s.name: s for s in specs_from_rig([
+        {"name": "velocity", "reference": "em", "measured": "kinect", "quantity": "velocity",
+         "tolerance": 20},
+        {"name": "force-depth", "reference": "mat", "measured": "kinect", "quantity": "depth"},
+        {"name": "area", "reference": "mat", "measured": "kinect", "quantity": "area"},
+    ], kinds)}
+    assert specs["kinect-velocity-truth"].tolerance == 20  # taken over
+    assert specs["kinect-velocity-truth"].declared is False
+    assert specs["kinect-area-truth"].tolerance is None  # the declared one has none
+    assert specs["kinect-depth-truth"].tolerance is None
+    assert specs["em-velocity-truth"].tolerance is None  # em is only ever a reference
