@@ -5,16 +5,20 @@ Usage::
     PYTHONPATH=$PWD python benchmarks/contact_accuracy.py SESSION.mcap [SESSION.mcap ...] \
         [--configs joints,joints2,marker] [--methods paper,sdf] [--json OUT.json]
 
-Sessions are simulated ones (``touchrig simulate``) with a camera and the truth device. For
-every configuration (``joints``: /truth/hand; ``joints2``: the same with 2 mm noise per joint;
-``marker``: end to end) and method, each camera frame's attributes are compared with
-``/truth/contact`` resampled onto the camera's frames (linear; the contact flag by nearest
-sample). Reported per gesture and level, pooled over sessions (seeds):
+Sessions are simulated ones (``touchrig simulate``, e.g. of ``benchmarks/rigs/acc-contact.yaml``)
+with a camera and the truth device. For every configuration (``joints``: /truth/hand;
+``joints2``: the same with 2 mm noise per joint; ``marker``: end to end) and method, each
+camera frame's attributes are compared with ``/truth/contact`` resampled onto the moment the
+frame shows (linear; the contact flag by nearest sample): its timestamp minus the camera's
+constant latency that the emulator declares (``/truth/clock``, 35 ms), which no clock fit sees
+and ``touchrig report`` estimates from motion; the joints of ``joints`` are looked up at that
+moment too. Reported per gesture and level, pooled over sessions (seeds):
 
 - F1 of the per-frame contact flag, and touches found / true touches;
 - area MAE (mm^2) and depth bias (mm, against the truth's area-weighted mean penetration)
   over frames in contact in both;
-- velocity MAE (mm/s) of the absolute velocity over frames in true contact with a hand.
+- velocity MAE (mm/s) of the absolute velocity over frames in true contact with a hand, for
+  the stage's default estimator (``savgol``) and eq. 4's backward difference (``paper``).
 """
 
 from __future__ import annotations
@@ -37,8 +41,19 @@ from processing.session import open_session
 CONFIGS = {"joints": ("joints", 0.0), "joints2": ("joints", 2.0), "marker": ("marker", 0.0)}
 
 
-def run(path: Path, config: str, method: str, seed: int) -> tuple[list[dict[str, Any]], Any]:
-    """Per-frame rows of one session under one configuration."""
+def camera_latency_s(path: Path) -> float:
+    """The camera's constant latency that the emulator declares (``/truth/clock``), s."""
+    from processing.sync import sync_session
+
+    for st in sync_session(open_session(path)).streams:
+        if st.topic.endswith("/depth") and st.latency_ms is not None:
+            return float(st.latency_ms) / 1000.0
+    return 0.0
+
+
+def run(path: Path, config: str, method: str, seed: int,
+        latency_s: float = 0.0) -> dict[str, list[dict[str, Any]]]:
+    """Per-frame rows of one session under one configuration, per velocity estimator."""
     hand, noise = CONFIGS[config]
     sess = ContactSession(path)
     try:
@@ -49,10 +64,10 @@ def run(path: Path, config: str, method: str, seed: int) -> tuple[list[dict[str,
         proc = ContactProcessor(sess.calibration, be, opt)
         reduce = 2 if be.needs_rgb else 1
         res = [proc.process(FrameView(f.t_s, f.depth_mm, f.rgb,
-                                      track.at(f.t_s) if track else None, reduce),
+                                      track.at(f.t_s - latency_s) if track else None, reduce),
                             f.index, f.time_ns)
                for f in sess.frames(reduce=reduce) if f.depth_mm is not None]
-        return _rows(res, sess.rate_hz)
+        return {v: _rows(res, sess.rate_hz, v)[0] for v in ("savgol", "paper")}
     finally:
         sess.close()
 
@@ -91,8 +106,10 @@ def _touch_runs(flag: np.ndarray) -> list[tuple[int, int]]:
 
 
 def score(rows: list[dict[str, Any]], truth: dict[str, np.ndarray],
-          acc: dict[str, dict[str, list[float]]]) -> None:
-    """Add one run's per-label errors to ``acc``."""
+          acc: dict[str, dict[str, list[float]]],
+          paper_rows: list[dict[str, Any]] | None = None) -> None:
+    """Add one run's per-label errors to ``acc`` (``paper_rows``: the same frames with eq. 4's
+    velocity)."""
     est_c = np.array([bool(r["contact"]) for r in rows])
     ok = np.array([r["status"] == "ok" for r in rows])
 
@@ -100,6 +117,8 @@ def score(rows: list[dict[str, Any]], truth: dict[str, np.ndarray],
         return np.array([np.nan if r[key] is None else r[key] for r in rows], dtype=float)
 
     area, depth, vabs = arr("area_mm2"), arr("depth_mm"), arr("velocity_abs_mm_s")
+    vpaper = np.array([np.nan if r["velocity_abs_mm_s"] is None else r["velocity_abs_mm_s"]
+                       for r in paper_rows], dtype=float) if paper_rows else None
     tc = truth["contact"]
     for label in sorted(set(truth["label"]) - {""}):
         m = truth["label"] == label
@@ -112,6 +131,9 @@ def score(rows: list[dict[str, Any]], truth: dict[str, np.ndarray],
         a["depth_err"].extend((depth[both] - truth["depth_mean_mm"][both]).tolist())
         v = m & tc & ok & np.isfinite(vabs)
         a["vel_err"].extend((vabs[v] - truth["velocity_abs_mm_s"][v]).tolist())
+        if vpaper is not None:
+            vp = m & tc & ok & np.isfinite(vpaper)
+            a["vel_paper_err"].extend((vpaper[vp] - truth["velocity_abs_mm_s"][vp]).tolist())
         true_runs = _touch_runs(tc & m)
         a["touches"].append(float(len(true_runs)))
         a["found"].append(float(sum(1 for s0, s1 in true_runs if est_c[s0:s1 + 1].any())))
@@ -132,7 +154,8 @@ def table(acc: dict[str, dict[str, list[float]]]) -> list[dict[str, Any]]:
                     "area_mae_mm2": round(mae("area_err"), 1),
                     "depth_bias_mm": round(float(np.mean(a["depth_err"])), 2)
                     if a["depth_err"] else float("nan"),
-                    "vel_mae_mm_s": round(mae("vel_err"), 1)})
+                    "vel_mae_mm_s": round(mae("vel_err"), 1),
+                    "vel_paper_mae_mm_s": round(mae("vel_paper_err"), 1)})
     return out
 
 
@@ -144,17 +167,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     results: dict[str, list[dict[str, Any]]] = {}
+    latencies: dict[str, float] = {}
     for config in args.configs.split(","):
         for method in args.methods.split(","):
             acc: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
             for k, path in enumerate(args.sessions):
-                rows, _ = run(Path(path), config, method, seed=k)
-                t = np.array([r["t_s"] for r in rows])
-                score(rows, truth_at(Path(path), t), acc)
+                lat = latencies.setdefault(path, camera_latency_s(Path(path)))
+                rows = run(Path(path), config, method, seed=k, latency_s=lat)
+                t = np.array([r["t_s"] for r in rows["savgol"]]) - lat
+                score(rows["savgol"], truth_at(Path(path), t), acc, rows["paper"])
             results[f"{config}/{method}"] = table(acc)
             print(f"## {config} / {method}", file=sys.stderr)
             for r in results[f"{config}/{method}"]:
                 print("  ", r, file=sys.stderr)
+    print("camera latency taken out (declared by the emulator): " + ", ".join(
+        f"{Path(p).name} {s * 1e3:.1f} ms" for p, s in latencies.items()), file=sys.stderr)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return 0
