@@ -215,6 +215,12 @@ class Stream:
         """
         return self._need_frames().decode(i)
 
+    def message(self, i: int) -> Any:
+        """Frame ``i``'s message, decoded (the protobuf object: its attributes and the
+        encoded pixels in ``data``), for callers that decode the image their own way."""
+        schema, data = self._need_frames().payload(i)
+        return decoder_for(schema)(data)
+
     def frames(self, start: int = 0, stop: int | None = None) -> np.ndarray:
         """Decode frames ``start`` to ``stop`` (exclusive) into one ``(n, ...)`` array."""
         fr = self._need_frames()
@@ -680,6 +686,7 @@ class Session:
         self._validated: set[int] = set()
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: list[str] = []
+        self._attachment_at: dict[str, int] = {}  # name -> file offset of its record (first)
         self.damaged: list[str] = []
         self.finalized = False
         self.truncated_at: int | None = None
@@ -705,6 +712,8 @@ class Session:
                     return False  # no index to trust: index it ourselves
                 self.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
                 self.attachments = [a.name for a in summary.attachment_indexes]
+                for a in summary.attachment_indexes:
+                    self._attachment_at.setdefault(a.name, a.offset)
                 self.library = reader.get_header().library
         except Exception as err:  # no footer, a broken summary: read sequentially
             log.debug("%s: no usable summary (%s); reading it sequentially", self.path, err)
@@ -763,6 +772,8 @@ class Session:
             except Exception as err:
                 state.damaged.append(f"byte {pos}: record 0x{op:02x} unreadable ({err})")
                 return
+            if isinstance(r, Attachment):
+                self._attachment_at.setdefault(r.name, pos)
             self._register(r)
 
     def _register(self, r: Any) -> None:
@@ -985,6 +996,31 @@ class Session:
         """``(log_time_ns, publish_time_ns, sequence)`` of a topic without decoding payloads
         (int64 arrays in log-time order): what the clock refit needs."""
         return self.times_of([topic], start_ns=start_ns, end_ns=end_ns)[topic]
+
+    def attachment(self, name: str) -> bytes:
+        """The data of the first attachment called ``name``.
+
+        Raises
+        ------
+        SessionError
+            When the file has no such attachment, or its record cannot be read.
+        """
+        at = self._attachment_at.get(name)
+        if at is None:
+            raise SessionError(f"{self.path} has no attachment {name!r}; its attachments: "
+                               f"{', '.join(self.attachments) or 'none'}")
+        with open(self.path, "rb") as f:
+            f.seek(at)
+            head = f.read(9)
+            if len(head) != 9 or head[0] != Opcode.ATTACHMENT:
+                raise SessionError(f"{self.path}: byte {at} is not the attachment {name!r}")
+            body = f.read(int.from_bytes(head[1:9], "little"))
+        try:
+            r = _record(Opcode.ATTACHMENT, body)
+        except Exception as err:
+            raise SessionError(f"{self.path}: attachment {name!r} at byte {at} is unreadable "
+                               f"({err})") from err
+        return bytes(r.data)
 
     def channel_metadata(self, topic: str) -> dict[str, str]:
         """The channel metadata of a topic (device, plugin, nominal rate, units, frame)."""

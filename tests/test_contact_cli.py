@@ -275,3 +275,26 @@ def test_processing_contact_imports_no_driver_transport_or_acquire() -> None:
                          cwd=root, env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"},
                          check=True)
     assert out.stdout.strip() == ""
+
+
+def test_contact_on_a_killed_session_without_its_summary(
+        tmp_path: Path, sim_frames: dict[str, Any], capsys: pytest.CaptureFixture[str]) -> None:
+    """A recording cut off before its summary (a killed recorder) is read sequentially
+    (processing.session) and gives the same attributes as the finalized file."""
+    from acquire.cli import main
+
+    full = _session(tmp_path, sim_frames)
+    data = full.read_bytes()
+    summary_start = int.from_bytes(data[-28:-20], "little")  # the Footer's summary_start
+    assert 0 < summary_start < len(data)
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(data[:summary_start - 3])  # into the DataEnd record: a broken tail
+    outs = []
+    for src in (full, cut):
+        out = tmp_path / f"{src.stem}.contact.mcap"
+        assert main(["contact", str(src), "--hand", "joints", "--json", "--out",
+                     str(out)]) == 0
+        outs.append(json.loads(capsys.readouterr().out))
+    assert outs[1]["frames"] == outs[0]["frames"] == len(sim_frames["frames"])
+    assert outs[1]["statuses"] == outs[0]["statuses"]
+    assert outs[1]["contact_frames"] == outs[0]["contact_frames"] > 0

@@ -4,8 +4,10 @@ The camera is found by schema and channel metadata, not by topic: a ``foxglove.R
 stream whose units say ``{"data": "mm"}`` is depth; the colour stream is the same device's
 ``foxglove.CompressedImage`` (or a ``RawImage`` that is not depth); the calibration is the
 device's ``<device>/calibration.json`` attachment with the depth mode and colour resolution
-of its ``device/<name>`` metadata record (as :mod:`devices.kinect.live` and ``touchrig
-import`` write them).
+of its ``device/<name>`` metadata record (as :mod:`devices.kinect.device` and ``touchrig
+import`` write them). Everything is read through :mod:`processing.session` (one pass over the
+chunks for depth and colour, its chunk cache), so a killed or damaged recording is processed
+as far as it goes.
 
 Frame times are the images' own timestamps (the best estimate of acquisition on session
 time); joint streams are placed at them by linear interpolation (none beyond a stream's ends
@@ -76,75 +78,68 @@ def _decode_color(msg: Any, reduce: int = 1) -> np.ndarray | None:
     return None
 
 
-def _stamp_ns(msg: Any, fallback: int) -> int:
-    ts = getattr(msg, "timestamp", None)
-    if ts is not None and (ts.seconds or ts.nanos):
-        return int(ts.seconds) * 1_000_000_000 + int(ts.nanos)
-    return fallback
-
-
 class ContactSession:
-    """A session opened for contact processing (finalized MCAP, read through its index).
+    """A session opened for contact processing, read through :mod:`processing.session`
+    (indexed when finalized, sequentially when killed or damaged).
 
     Raises
     ------
     SessionError
-        No depth camera, or no calibration for it.
+        No such file, no depth camera, or no calibration for it.
     """
 
     def __init__(self, path: str | Path) -> None:
-        from mcap.reader import make_reader
+        from processing.session import SessionError as ReadError
+        from processing.session import open_session
 
         self.path = Path(path)
         if not self.path.is_file():
             raise SessionError(f"{self.path}: no such session file")
-        self._f = open(self.path, "rb")  # noqa: SIM115 - closed by close()
         try:
-            self._reader = make_reader(self._f)
-            summary = self._reader.get_summary()
-        except Exception as err:
-            self._f.close()
-            raise SessionError(f"{self.path}: cannot read the MCAP summary ({err}); run "
-                               "`touchrig recover` on an unfinalized file first") from err
-        if summary is None:
-            self._f.close()
-            raise SessionError(f"{self.path}: no summary section; run `touchrig recover` first")
-        self.summary = summary
-        self.channels = summary.channels
-        self.schemas = summary.schemas
-        self.counts = dict(summary.statistics.channel_message_counts) if summary.statistics \
-            else {}
+            self._s = open_session(self.path)
+        except (ReadError, OSError) as err:
+            raise SessionError(f"{self.path}: cannot be read as a session file ({err})") \
+                from err
+        for note in self._s.damaged:
+            log.warning("%s: %s", self.path, note)
+        st = self._s.statistics
+        self._counts = dict(st.channel_message_counts) if st is not None else {}
         self._find_camera()
         self.calibration = self._calibration()
 
     # -- discovery ---------------------------------------------------------------------------
 
-    def _schema_name(self, ch: Any) -> str:
-        s = self.schemas.get(ch.schema_id)
-        return str(s.name) if s is not None else ""
+    def _count(self, topic: str) -> int:
+        cid = self._s.channel(topic).id
+        if cid not in self._counts:  # no Statistics record (a killed file): count the times
+            self._counts[cid] = len(self._s.times(topic)[0])
+        return int(self._counts[cid])
 
     def _find_camera(self) -> None:
         depth = []
-        for ch in self.channels.values():
-            units = ch.metadata.get(CH_UNITS, "")
+        for topic in self._s.topics:
+            units = self._s.channel_metadata(topic).get(CH_UNITS, "")
             try:
                 data_unit = json.loads(units).get("data") if units else None
             except ValueError:
                 data_unit = None
-            if self._schema_name(ch) == "foxglove.RawImage" and data_unit == "mm":
-                depth.append(ch)
+            if self._s.schema_name(topic) == "foxglove.RawImage" and data_unit == "mm":
+                depth.append(self._s.channel(topic))
         if not depth:
             raise SessionError(f"{self.path}: no depth camera stream (a foxglove.RawImage with "
                                "units {\"data\": \"mm\"}); contact needs a colour + depth camera")
-        depth.sort(key=lambda c: -self.counts.get(c.id, 0))
+        depth.sort(key=lambda c: -self._count(c.topic))
         self.depth_channel = depth[0]
         self.device = self.depth_channel.metadata.get(CH_DEVICE, "")
-        color = [ch for ch in self.channels.values()
-                 if ch.metadata.get(CH_DEVICE, "") == self.device and ch.id != depth[0].id
-                 and (self._schema_name(ch) == "foxglove.CompressedImage"
-                      or (self._schema_name(ch) == "foxglove.RawImage"
-                          and "mm" not in ch.metadata.get(CH_UNITS, "")))
-                 and "color" in (ch.topic + ch.metadata.get(CH_FRAME_ID, ""))]
+        color = []
+        for topic in self._s.topics:
+            ch, schema = self._s.channel(topic), self._s.schema_name(topic)
+            if ch.metadata.get(CH_DEVICE, "") == self.device and ch.id != depth[0].id \
+                    and (schema == "foxglove.CompressedImage"
+                         or (schema == "foxglove.RawImage"
+                             and "mm" not in ch.metadata.get(CH_UNITS, ""))) \
+                    and "color" in (ch.topic + ch.metadata.get(CH_FRAME_ID, "")):
+                color.append(ch)
         self.color_channel = color[0] if color else None
         rate = self.depth_channel.metadata.get("nominal_rate_hz", "")
         self.rate_hz = float(rate) if rate else 30.0
@@ -153,18 +148,16 @@ class ContactSession:
         from devices.kinect.calibration import CalibrationError, KinectCalibration
 
         name = f"{self.device}/calibration.json"
-        raw = None
-        for att in self._reader.iter_attachments():
-            if att.name == name or (raw is None and att.name.endswith("calibration.json")):
-                raw = att.data
-        if raw is None:
+        if name not in self._s.attachments:
+            name = next((a for a in self._s.attachments if a.endswith("calibration.json")),
+                        name)
+        if name not in self._s.attachments:
             raise SessionError(f"{self.path}: no camera calibration (attachment {name}); the "
                                "contact attributes need the recording's own calibration")
-        dm, cr = None, None
-        for md in self._reader.iter_metadata():
-            if md.name == f"{MD_DEVICE_PREFIX}{self.device}":
-                settings = json.loads(md.metadata.get("settings", "{}"))
-                dm, cr = settings.get("depth_mode"), settings.get("color_resolution")
+        raw = self._s.attachment(name)
+        md = self._s.metadata.get(f"{MD_DEVICE_PREFIX}{self.device}", {})
+        settings = json.loads(md.get("settings", "{}"))
+        dm, cr = settings.get("depth_mode"), settings.get("color_resolution")
         if not dm or not cr:
             raise SessionError(f"{self.path}: metadata {MD_DEVICE_PREFIX}{self.device} gives no "
                                "depth_mode / color_resolution for the calibration")
@@ -177,20 +170,24 @@ class ContactSession:
     @property
     def n_frames(self) -> int:
         """Depth frames in the file."""
-        return int(self.counts.get(self.depth_channel.id, 0))
+        return self._count(self.depth_channel.topic)
 
     def topic_exists(self, topic: str) -> bool:
         """Whether the session has a stream on ``topic``."""
-        return any(ch.topic == topic for ch in self.channels.values())
+        return topic in self._s.topics
 
     # -- reading -----------------------------------------------------------------------------
 
     def time_range_ns(self) -> tuple[int, int]:
-        """First and last message log times of the file, ns."""
-        st = self.summary.statistics
-        if st is None:
-            raise SessionError(f"{self.path}: no statistics record")
-        return int(st.message_start_time), int(st.message_end_time)
+        """First and last message log times of the file (of the camera's frames when the
+        file has no statistics), ns."""
+        st = self._s.statistics
+        if st is not None:
+            return int(st.message_start_time), int(st.message_end_time)
+        t = self._s.times(self.depth_channel.topic)[0]
+        if not len(t):
+            raise SessionError(f"{self.path}: the camera stream has no frames")
+        return int(t[0]), int(t[-1])
 
     def frames(self, reduce: int = 1, start_ns: int | None = None, end_ns: int | None = None
                ) -> Iterator[CameraFrame]:
@@ -206,54 +203,32 @@ class ContactSession:
                 yield fr
 
     def _frames(self, reduce: int, lo: int | None, hi: int | None) -> Iterator[CameraFrame]:
-        from mcap_protobuf.decoder import DecoderFactory
-
         topics = [self.depth_channel.topic]
         if self.color_channel is not None:
             topics.append(self.color_channel.topic)
-        reader = self._reader
-        dec = DecoderFactory()
-        decoders: dict[int, Any] = {}
-        pending_color: dict[int, Any] = {}
-        pending_depth: list[tuple[int, np.ndarray]] = []
-        index = 0
-        for schema, channel, message in reader.iter_messages(topics=topics, start_time=lo,
-                                                             end_time=hi):
-            d = decoders.get(channel.id)
-            if d is None:
-                d = dec.decoder_for(channel.message_encoding, schema)
-                if d is None:
-                    raise SessionError(f"{self.path}: no protobuf decoder for {channel.topic}")
-                decoders[channel.id] = d
-            msg = d(message.data)
-            t_ns = _stamp_ns(msg, message.log_time)
-            if channel.id == self.depth_channel.id:
-                arr = np.frombuffer(msg.data, dtype="<u2").reshape(msg.height, msg.width)
-                pending_depth.append((t_ns, arr))
-            else:
-                pending_color[t_ns] = msg
-            # emit depth frames whose colour has arrived (or that are well behind)
-            while pending_depth:
-                td, arr = pending_depth[0]
-                col = _pop_near(pending_color, td)
-                if col is None and self.color_channel is not None and \
-                        t_ns - td < 200_000_000:
-                    break
-                pending_depth.pop(0)
-                yield CameraFrame(index, td * 1e-9, td, arr, col, reduce=reduce)
-                index += 1
-        for td, arr in pending_depth:
-            yield CameraFrame(index, td * 1e-9, td, arr, _pop_near(pending_color, td),
-                              reduce=reduce)
-            index += 1
+        got = self._s.streams(topics, start_ns=lo, end_ns=hi)
+        depth = got[self.depth_channel.topic]
+        color = got[self.color_channel.topic] if self.color_channel is not None else None
+        order = np.argsort(depth.t_ns, kind="stable")
+        c_t = np.asarray(color.t_ns, dtype=np.int64) if color is not None else np.zeros(0)
+        c_order = np.argsort(c_t, kind="stable")
+        c_sorted = c_t[c_order]
+        for index, i in enumerate(order.tolist()):
+            td = int(depth.t_ns[i])
+            col = None
+            if color is not None and c_sorted.size:
+                k = int(np.searchsorted(c_sorted, td))
+                near = [j for j in (k - 1, k) if 0 <= j < c_sorted.size]
+                j = min(near, key=lambda j: abs(int(c_sorted[j]) - td))
+                if abs(int(c_sorted[j]) - td) <= _PAIR_NS:
+                    col = color.message(int(c_order[j]))
+            yield CameraFrame(index, td * 1e-9, td, depth.frame(i), col, reduce=reduce)
 
     def json_stream(self, topic: str) -> tuple[np.ndarray, list[dict[str, Any]]]:
         """(log times ns, decoded JSON payloads) of a JSON stream."""
-        times, rows = [], []
-        for _s, _c, m in self._reader.iter_messages(topics=[topic]):
-            times.append(m.log_time)
-            rows.append(json.loads(m.data))
-        return np.asarray(times, dtype=np.int64), rows
+        msgs = list(self._s.messages(topic))
+        return (np.asarray([t for t, _ in msgs], dtype=np.int64),
+                [m for _, m in msgs])
 
     def arm_to_camera(self) -> np.ndarray | None:
         """The simulated scene's 4x4 arm-to-camera transform (``/truth/scene``), or None."""
@@ -277,8 +252,7 @@ class ContactSession:
         """
         if not self.topic_exists(topic):
             raise SessionError(f"{self.path}: no joint stream {topic}")
-        frame = next(ch.metadata.get(CH_FRAME_ID, "") for ch in self.channels.values()
-                     if ch.topic == topic)
+        frame = self._s.channel_metadata(topic).get(CH_FRAME_ID, "")
         t, rows = self.json_stream(topic)
         j = np.array([r["joints_mm"] for r in rows], dtype=np.float64).reshape(-1, 21, 3)
         if frame == "arm":
@@ -290,20 +264,12 @@ class ContactSession:
         return JointTrack(t * 1e-9, j)
 
     def close(self) -> None:
-        """Close the file."""
-        self._f.close()
+        """Let go of the session's cached chunks (the file is opened per read)."""
+        self._s = None  # type: ignore[assignment]
 
 
-def _pop_near(pending: dict[int, Any], t_ns: int, tol_ns: int = 5_000_000) -> Any:
-    if not pending:
-        return None
-    best = min(pending, key=lambda k: abs(k - t_ns))
-    if abs(best - t_ns) > tol_ns:
-        return None
-    # older colour frames than the match will never pair: drop them
-    for k in [k for k in pending if k < best]:
-        del pending[k]
-    return pending.pop(best)
+#: Colour and depth of one capture are paired when their timestamps are this close, ns.
+_PAIR_NS = 5_000_000
 
 
 @dataclass
