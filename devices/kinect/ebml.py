@@ -26,6 +26,7 @@ import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 from devices.kinect.frames import Damage, KinectRecordingError
 
@@ -56,12 +57,14 @@ _BLOCK = 0xA1
 _CRC32 = 0xBF
 _VOID = 0xEC
 _CLUSTER_ID_BYTES = b"\x1f\x43\xb6\x75"
+_TUPLE_NEW = tuple.__new__  # a Block without NamedTuple's keyword handling
 
 _LEVEL1 = {0x114D9B74: "SeekHead", _INFO: "Info", _TRACKS: "Tracks", 0x1254C367: "Tags",
            0x1941A469: "Attachments", _CLUSTER: "Cluster", 0x1C53BB6B: "Cues",
            0x1043A770: "Chapters", _VOID: "Void", _CRC32: "CRC-32"}
 _CLUSTER_CHILDREN = {_CLUSTER_TIMECODE, _SIMPLE_BLOCK, _BLOCK_GROUP, 0xA7, 0xAB, 0x5854, 0xAF,
                      _VOID, _CRC32}
+_BLOCK_IDS = frozenset((_SIMPLE_BLOCK, _BLOCK_GROUP))
 #: Largest element read whole to check its CRC-32 (bigger ones are walked, not checked).
 _MAX_CHECKED_BYTES = 256 * 2**20
 
@@ -116,9 +119,11 @@ class TrackEntry:
     name: str
 
 
-@dataclass(frozen=True, slots=True)
-class Block:
+class Block(NamedTuple):
     """One frame of a block (a laced block gives one per frame).
+
+    A named tuple: a third of a frozen dataclass's cost to make, and a recording has about
+    1 700 blocks per second (mostly IMU samples).
 
     Attributes
     ----------
@@ -432,13 +437,16 @@ class Walker:
         self.pos = self.file_size
 
     def _check_crc(self, pos: int, name: str, data: bytes | memoryview,
-                   time_us: int | None) -> bool:
+                   time_us: int | None, *, cluster: bool = False) -> bool:
         if not self.verify_crc or len(data) < 6 or data[0] != _CRC32 or data[1] != 0x84:
             return True
         stored = int.from_bytes(data[2:6], "little")
         self.crc_checked += 1
         if crc32(data[6:]) == stored:
             return True
+        if cluster:  # only now: its time is for the message
+            tc = self._cluster_timecode(data)
+            time_us = self._time_us(tc) if tc is not None else None
         at = f" (track time {time_us} us)" if time_us is not None else ""
         self._add_damage(Damage(pos, pos + len(data), f"{name} at byte {pos}{at} fails its "
                                 "CRC-32: its data are damaged", time_us))
@@ -448,57 +456,107 @@ class Walker:
         return timecode * self.timecode_scale_ns // 1000
 
     def _cluster(self, pos: int, data_start: int, end: int) -> Iterator[Block]:
-        """A whole cluster: one read, its CRC-32 on that buffer, then its blocks."""
+        """A whole cluster: one read, its CRC-32 on that buffer, then its blocks as they are
+        found (one walk over its children, no second pass)."""
         self.clusters += 1
         data = self._read_buffer(data_start, end - data_start)
         self.pos = end
-        found: list[tuple[int, int]] = []  # (start, end) of each block's bytes in data
-        timecode, bad, what = self._children_of_cluster(data, data_start, found)
-        time_us = self._time_us(timecode) if timecode is not None else None
-        whole = self._check_crc(pos, "Cluster", data, time_us)
-        if whole and bad is not None:
-            self._add_damage(Damage(bad, end, f"damaged block structure at byte {bad} in "
-                                    f"the Cluster at byte {pos}: {what}", time_us))
-        if timecode is None:
-            timecode = 0
-        damaged = not whole
-        for start, stop in found:
-            yield from self._frames_of_block(data, start, stop, data_start, timecode,
-                                             damaged=damaged)
-
-    def _children_of_cluster(self, data: memoryview, base: int,
-                             found: list[tuple[int, int]]
-                             ) -> tuple[int | None, int | None, str]:
-        """(cluster timecode, offset of the first bad child or None, why) of a whole cluster.
-
-        The blocks found before the first bad child are appended to ``found`` as (start, end)
-        of the block's bytes within ``data``.
-        """
+        damaged = not self._check_crc(pos, "Cluster", data, None, cluster=True)
         timecode: int | None = None
-        p = 0
         n = len(data)
+        p = 0
         while p < n:
-            try:
-                cid, chl, csize = element(data, p)
-            except EbmlError as err:
-                return timecode, base + p, str(err)
-            if cid not in _CLUSTER_CHILDREN or csize is None:
-                return timecode, base + p, f"element 0x{cid:X} does not belong in a Cluster"
+            cid = data[p]
+            sz = data[p + 1] if p + 1 < n else 0
+            if cid & 0x80 and sz & 0x80 and sz != 0xFF and cid in _CLUSTER_CHILDREN:
+                chl, csize = 2, sz & 0x7F  # a 1-byte ID and a 1-byte size: most children
+            else:
+                head = self._child_head(data, p, data_start)
+                if isinstance(head, str):
+                    self._bad_child(damaged, data_start + p, end, pos, head, data)
+                    return
+                cid, chl, csize = head
             stop = p + chl + csize
             if stop > n:
-                return timecode, base + p, f"element at byte {base + p} runs past its Cluster"
-            if cid == _SIMPLE_BLOCK:
-                found.append((p + chl, stop))
-            elif cid == _BLOCK_GROUP:
-                block = self._block_in_group(data, p + chl, stop)
-                if block is not None:
-                    found.append(block)
+                self._bad_child(damaged, data_start + p, end, pos,
+                                f"element at byte {data_start + p} runs past its Cluster", data)
+                return
+            if cid in _BLOCK_IDS:
+                if timecode is None:
+                    timecode = self._cluster_timecode(data) or 0
+                yield from self._blocks_in(data, cid, p + chl, stop, data_start, timecode,
+                                           damaged)
             elif cid == _CLUSTER_TIMECODE:
                 if csize > 8:
-                    return timecode, base + p, f"a Timecode of {csize} bytes (at most 8)"
+                    self._bad_child(damaged, data_start + p, end, pos,
+                                    f"a Timecode of {csize} bytes (at most 8)", data)
+                    return
                 timecode = _uint(data[p + chl:stop])
             p = stop
-        return timecode, None, ""
+
+    @staticmethod
+    def _child_head(data: memoryview, p: int, base: int) -> tuple[int, int, int] | str:
+        """(id, header length, size) of the cluster child at ``data[p]``, or what is wrong."""
+        try:
+            cid, chl, size = element(data, p)
+        except EbmlError as err:
+            return str(err)
+        if cid not in _CLUSTER_CHILDREN:
+            return f"element 0x{cid:X} does not belong in a Cluster"
+        if size is None:
+            return f"element 0x{cid:X} at byte {base + p} has an unknown size"
+        return cid, chl, size
+
+    def _blocks_in(self, data: memoryview, cid: int, s: int, stop: int, base: int,
+                   timecode: int, damaged: bool) -> list[Block]:
+        """The frames of the ``SimpleBlock`` or ``BlockGroup`` whose data is ``data[s:stop]``."""
+        if cid == _BLOCK_GROUP:
+            bsz = data[s + 1] if s + 1 < stop else 0
+            if data[s] == _BLOCK and bsz & 0x80 and bsz != 0xFF:  # the Block first: usual
+                s, bend = s + 2, s + 2 + (bsz & 0x7F)
+                if bend > stop:
+                    return []
+                stop = bend
+            else:
+                span = self._block_in_group(data, s, stop)
+                if span is None:
+                    return []
+                s, stop = span
+        track = data[s] if s < stop else 0
+        if track & 0x80 and s + 4 <= stop and not data[s + 3] & 0x06:  # 1-byte track, no lacing
+            rel = data[s + 1] << 8 | data[s + 2]
+            if rel & 0x8000:
+                rel -= 0x10000
+            return [_TUPLE_NEW(Block, (track & 0x7F, (timecode + rel) * self.timecode_scale_ns,
+                                       base + s, data[s + 4:stop], damaged))]
+        return self._frames_of_block(data, s, stop, base, timecode, damaged=damaged)
+
+    def _bad_child(self, damaged: bool, at: int, end: int, pos: int, what: str,
+                   data: memoryview | bytes) -> None:
+        """Note a cluster child that is not whole (unless the cluster's CRC-32 already
+        failed, which says it)."""
+        if damaged:
+            return
+        tc = self._cluster_timecode(data)
+        time_us = self._time_us(tc) if tc is not None else None
+        self._add_damage(Damage(at, end, f"damaged block structure at byte {at} in the "
+                                f"Cluster at byte {pos}: {what}", time_us))
+
+    @staticmethod
+    def _cluster_timecode(data: memoryview | bytes) -> int | None:
+        """The ``Timecode`` of a cluster's data (None when it has none before a bad child)."""
+        p = 0
+        while p < len(data):
+            try:
+                cid, chl, csize = element(data, p)
+            except EbmlError:
+                return None
+            if csize is None or p + chl + csize > len(data):
+                return None
+            if cid == _CLUSTER_TIMECODE:
+                return _uint(data[p + chl:p + chl + csize]) if csize <= 8 else None
+            p += chl + csize
+        return None
 
     @staticmethod
     def _block_in_group(data: memoryview | bytes, p: int, end: int) -> tuple[int, int] | None:

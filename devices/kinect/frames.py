@@ -13,7 +13,7 @@ import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -330,9 +330,12 @@ class IrFrame:
     kind: Literal["ir"] = "ir"
 
 
-@dataclass(frozen=True, slots=True)
-class ImuSample:
+class ImuSample(NamedTuple):
     """One IMU sample (``k4a_imu_sample_t``).
+
+    A named tuple rather than a dataclass like the images: a recording holds 1 600 samples a
+    second, and a named tuple costs a quarter of a frozen dataclass to make. It is immutable;
+    fields are read by name.
 
     Attributes
     ----------
@@ -497,6 +500,7 @@ def parse_imu_block(data: bytes | memoryview, *, track_time_us: int = 0,
         raise ValueError(f"IMU block of {len(data)} bytes is not a multiple of "
                          f"{IMU_RECORD.itemsize}")
     nan = float("nan")
-    return [ImuSample(acc_ns // 1000, gyro_ns // 1000, (ax, ay, az), (gx, gy, gz), nan,
-                      track_time_us, byte_offset)
+    new = tuple.__new__
+    return [new(ImuSample, (acc_ns // 1000, gyro_ns // 1000, (ax, ay, az), (gx, gy, gz), nan,
+                            track_time_us, byte_offset, "imu"))
             for acc_ns, ax, ay, az, gyro_ns, gx, gy, gz in _IMU_STRUCT.iter_unpack(data)]

@@ -52,7 +52,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from devices.kinect.ebml import Block, Walker
+from devices.kinect.ebml import Walker
 from devices.kinect.frames import (
     COLOR_RESOLUTIONS_PX,
     DEPTH_MODES_PX,
@@ -449,6 +449,47 @@ class MkvRecording:
         kinds
             Only these of ``color``, ``depth``, ``ir``, ``imu`` (all when None).
         """
+        report, by_number, imu_number = self._begin_pass(kinds)
+        walker = Walker(self.path, verify_crc=self.verify_crc)
+        completed = False
+        keep_damaged = self.keep_damaged
+        counts = report.counts
+        last_us = -1
+        new = tuple.__new__  # ImuSample without NamedTuple's argument handling
+        try:
+            for track, time_ns, pos, data, damaged in walker.blocks():
+                if track == imu_number and len(data) == _IMU_SIZE and (keep_damaged
+                                                                      or not damaged):
+                    # k4arecorder's IMU block: one sample (1 600 a second), the hot path
+                    acc_ns, ax, ay, az, gyro_ns, gx, gy, gz = _IMU_UNPACK(data)
+                    track_us = time_ns // 1000
+                    last_us = max(last_us, track_us)
+                    counts["imu"] += 1
+                    yield new(ImuSample, (acc_ns // 1000, gyro_ns // 1000, (ax, ay, az),
+                                          (gx, gy, gz), _NAN, track_us, pos, "imu"))
+                    continue
+                kind = by_number.get(track)
+                if kind is None:
+                    continue
+                if damaged and not keep_damaged:
+                    report.skipped[kind] += 1
+                    continue
+                got = self._frames_of(kind, time_ns, pos, data, report)
+                if got:
+                    last_us = max(last_us, time_ns // 1000)
+                    yield from got
+            completed = True
+        except OSError as err:
+            report.problems.append(f"reading stopped near byte {walker.pos} "
+                                   f"({type(err).__name__}: {err})")
+            completed = True
+        finally:
+            if last_us >= 0:
+                report.last_track_time_us = last_us
+            _end_pass(walker, report, completed=completed)
+
+    def _begin_pass(self, kinds: Iterable[str] | None) -> tuple[ReadReport, dict[int, str], int]:
+        """(the new pass's report, kind by track number, the IMU's track number or -1)."""
         wanted = set(kinds) if kinds is not None else set(TRACK_NAMES)
         unknown = wanted - set(TRACK_NAMES)
         if unknown:
@@ -461,52 +502,22 @@ class MkvRecording:
         if not self._pools:
             self._pools = {k: _ImagePool((t.height_px, t.width_px))
                            for k, t in self.info.tracks.items() if k in ("depth", "ir")}
-        walker = Walker(self.path, verify_crc=self.verify_crc)
-        completed = False
-        try:
-            for block in walker.blocks():
-                kind = by_number.get(block.track)
-                if kind is None:
-                    continue
-                if block.damaged and not self.keep_damaged:
-                    report.skipped[kind] += 1
-                    continue
-                frame = self._frame_of(kind, block, report)
-                if frame is not None:
-                    if isinstance(frame, list):
-                        yield from frame
-                    else:
-                        yield frame
-            completed = True
-        except OSError as err:
-            report.problems.append(f"reading stopped near byte {walker.pos} "
-                                   f"({type(err).__name__}: {err})")
-            completed = True
-        finally:
-            _end_pass(walker, report, completed=completed)
+        imu = self.info.tracks.get("imu")
+        imu_number = imu.track_number if imu is not None and "imu" in wanted else 0
+        return report, by_number, imu_number or -1  # 0: the Tracks could not be walked
 
-    def _frame_of(self, kind: str, block: Block, report: ReadReport
-                  ) -> Frame | list[ImuSample] | None:
-        track_ns = block.time_ns
+    def _frames_of(self, kind: str, track_ns: int, pos: int, data: memoryview,
+                   report: ReadReport) -> list[Frame]:
+        """The frame(s) of one block, counted in ``report``; none when it is not whole."""
         track_us = track_ns // 1000
         device_us = (track_ns + self.info.start_offset_us * 1000) // 1000
-        data = block.data
-        pos = block.pos
         if kind == "imu":
-            if len(data) == _IMU_SIZE:  # k4arecorder: one sample per block
-                acc_ns, ax, ay, az, gyro_ns, gx, gy, gz = _IMU_UNPACK(data)
-                report.counts["imu"] += 1
-                if track_us > (report.last_track_time_us or 0):
-                    report.last_track_time_us = track_us
-                return ImuSample(acc_ns // 1000, gyro_ns // 1000, (ax, ay, az), (gx, gy, gz),
-                                 _NAN, track_us, pos)
             try:
                 samples = parse_imu_block(data, track_time_us=track_us, byte_offset=pos)
             except ValueError as err:
                 return self._skip(report, kind, f"IMU block at byte {pos}: {err}")
             report.counts["imu"] += len(samples)
-            report.last_track_time_us = max(report.last_track_time_us or 0, track_us)
-            return samples
+            return list(samples)
         frame: Frame
         if kind in ("depth", "ir"):
             t = self.info.tracks[kind]
@@ -544,8 +555,7 @@ class MkvRecording:
                     f"bytes, not {raw_size} for {fmt} {w}x{h}"))
             frame = ColorFrame(device_us, track_us, bytes(data), fmt, w, h, pos)
         report.counts[kind] += 1
-        report.last_track_time_us = max(report.last_track_time_us or 0, track_us)
-        return frame
+        return [frame]
 
     def _scratch(self, n: int) -> np.ndarray:
         buf = self._scratch_buf
@@ -554,9 +564,10 @@ class MkvRecording:
         return buf[:n]
 
     @staticmethod
-    def _skip(report: ReadReport, kind: str, problem: str) -> None:
+    def _skip(report: ReadReport, kind: str, problem: str) -> list[Frame]:
         report.skipped[kind] += 1
         report.problems.append(problem)
+        return []
 
     def imu_samples(self) -> Iterator[ImuSample]:
         """The IMU samples in order (``k4a_playback_get_next_imu_sample``)."""
