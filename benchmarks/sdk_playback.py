@@ -18,7 +18,7 @@ from pyk4a import PyK4APlayback
 def one_pass(path: str) -> tuple[int, int, str]:
     pb = PyK4APlayback(path)
     pb.open()
-    n = imu = 0
+    n = imu = touched = 0
     digest = ""
     try:
         while True:
@@ -27,6 +27,8 @@ def one_pass(path: str) -> tuple[int, int, str]:
             except EOFError:
                 break
             d, ir, c = cap.depth, cap.ir, cap.color
+            # the same touch as the reader's side: one depth and IR pixel, one colour byte
+            touched += sum(int(a.flat[0]) for a in (d, ir, c) if a is not None)
             if n == 0:
                 h = hashlib.sha256()
                 for a in (d, ir, c):

@@ -607,3 +607,55 @@ def test_the_walker_reads_the_same_blocks_mapped_and_with_read(tmp_path: Path) -
     assert any(b[4] for b in blocks) and not all(b[4] for b in blocks)
     # 3 captures of colour, depth and IR, and the IMU at 1.6 kHz
     assert sum(1 for b in blocks if b[0] != 4) == 9
+
+
+def test_the_walker_reads_every_block_form_matroska_allows(tmp_path: Path) -> None:
+    """Hand-written bytes: a plain SimpleBlock, a BlockGroup whose Block is not its first
+    child, a negative relative time, a 2-byte track number, Xiph, fixed-size and EBML lacing.
+    """
+    from devices.kinect.ebml import Walker
+
+    def el(eid: bytes, payload: bytes) -> bytes:  # sizes below 127: one size byte
+        assert len(payload) < 127
+        return eid + bytes([0x80 | len(payload)]) + payload
+
+    def block(track: bytes, rel: int, flags: int, body: bytes) -> bytes:
+        return track + rel.to_bytes(2, "big", signed=True) + bytes([flags]) + body
+
+    head = (el(b"\x1a\x45\xdf\xa3", el(b"\x42\x82", b"matroska"))
+            + b"\x18\x53\x80\x67\x01\xff\xff\xff\xff\xff\xff\xff")  # Segment, unknown size
+    info = el(b"\x15\x49\xa9\x66", el(b"\x2a\xd7\xb1", (1000).to_bytes(2, "big")))
+    children = [
+        el(b"\xe7", (200).to_bytes(2, "big")),  # Timecode 200 (x 1000 ns)
+        el(b"\xa3", block(b"\x81", 5, 0x80, b"abcd")),
+        el(b"\xa0", el(b"\x9b", b"\x01") + el(b"\xa1", block(b"\x82", -3, 0, b"xy"))),
+        el(b"\xa3", block(b"\x40\x81", 7, 0x80, b"two-byte")),  # track 129
+        el(b"\xa3", block(b"\x81", 9, 0x82, b"\x02\x01\x02" + b"A" + b"BB" + b"CCC")),  # Xiph
+        el(b"\xa3", block(b"\x81", 11, 0x84, b"\x01" + b"1234")),  # fixed: 2 x 2 bytes
+        el(b"\xa3", block(b"\x81", 13, 0x86, b"\x02\x82\xc0" + b"pq" + b"rst" + b"u")),  # EBML
+    ]
+    body = b"".join(children)
+    cluster = b"\x1f\x43\xb6\x75" + bytes([0x80 | len(body)]) + body
+    p = tmp_path / "forms.mkv"
+    p.write_bytes(head + info + cluster)
+    base = len(head) + len(info) + 5  # the cluster's data
+    starts = []
+    at = base
+    for c in children:
+        starts.append(at + 2 + (5 if c[0] == 0xA0 else 0))  # in a group: BlockDuration, A1
+        at += len(c)
+    for use_mmap in (True, False):
+        w = Walker(p, use_mmap=use_mmap)
+        got = [(b.track, b.time_ns, b.pos, bytes(b.data), b.damaged) for b in w.blocks()]
+        w.close()
+        assert got == [
+            (1, 205_000, starts[1], b"abcd", False),
+            (2, 197_000, starts[2], b"xy", False),
+            (129, 207_000, starts[3], b"two-byte", False),
+            (1, 209_000, starts[4], b"A", False), (1, 209_000, starts[4], b"BB", False),
+            (1, 209_000, starts[4], b"CCC", False),
+            (1, 211_000, starts[5], b"12", False), (1, 211_000, starts[5], b"34", False),
+            (1, 213_000, starts[6], b"pq", False), (1, 213_000, starts[6], b"rst", False),
+            (1, 213_000, starts[6], b"u", False),
+        ]
+        assert not w.damage

@@ -350,7 +350,8 @@ class Walker:
         found.
         """
         while not self.done:
-            yield from self._step()
+            cluster = self._whole_cluster()
+            yield from self._step() if cluster is None else cluster
 
     # -- walking ------------------------------------------------------------------------------
 
@@ -455,14 +456,30 @@ class Walker:
     def _time_us(self, timecode: int) -> int:
         return timecode * self.timecode_scale_ns // 1000
 
-    def _cluster(self, pos: int, data_start: int, end: int) -> Iterator[Block]:
-        """A whole cluster: one read, its CRC-32 on that buffer, then its blocks as they are
-        found (one walk over its children, no second pass)."""
+    def _whole_cluster(self) -> list[Block] | None:
+        """The blocks of the cluster at :attr:`pos` when it is of known size and whole (the
+        usual case, read without :meth:`_step`'s generators); None for anything else."""
+        p = self.pos
+        try:
+            eid, hl, size = element(self._read(p, 12), 0)
+        except EbmlError:
+            return None
+        if eid != _CLUSTER or size is None or size > _MAX_CHECKED_BYTES:
+            return None
+        end = p + hl + size
+        if end > self.segment_end or end > self.file_size:
+            return None
+        return self._cluster(p, p + hl, end)
+
+    def _cluster(self, pos: int, data_start: int, end: int) -> list[Block]:
+        """The blocks of a whole cluster: one read, its CRC-32 on that buffer, one walk over
+        its children (no second pass)."""
         self.clusters += 1
         data = self._read_buffer(data_start, end - data_start)
         self.pos = end
         damaged = not self._check_crc(pos, "Cluster", data, None, cluster=True)
         timecode: int | None = None
+        out: list[Block] = []
         n = len(data)
         p = 0
         while p < n:
@@ -474,25 +491,25 @@ class Walker:
                 head = self._child_head(data, p, data_start)
                 if isinstance(head, str):
                     self._bad_child(damaged, data_start + p, end, pos, head, data)
-                    return
+                    break
                 cid, chl, csize = head
             stop = p + chl + csize
             if stop > n:
                 self._bad_child(damaged, data_start + p, end, pos,
                                 f"element at byte {data_start + p} runs past its Cluster", data)
-                return
+                break
             if cid in _BLOCK_IDS:
                 if timecode is None:
                     timecode = self._cluster_timecode(data) or 0
-                yield from self._blocks_in(data, cid, p + chl, stop, data_start, timecode,
-                                           damaged)
+                self._blocks_in(out, data, cid, p + chl, stop, data_start, timecode, damaged)
             elif cid == _CLUSTER_TIMECODE:
                 if csize > 8:
                     self._bad_child(damaged, data_start + p, end, pos,
                                     f"a Timecode of {csize} bytes (at most 8)", data)
-                    return
+                    break
                 timecode = _uint(data[p + chl:stop])
             p = stop
+        return out
 
     @staticmethod
     def _child_head(data: memoryview, p: int, base: int) -> tuple[int, int, int] | str:
@@ -507,29 +524,31 @@ class Walker:
             return f"element 0x{cid:X} at byte {base + p} has an unknown size"
         return cid, chl, size
 
-    def _blocks_in(self, data: memoryview, cid: int, s: int, stop: int, base: int,
-                   timecode: int, damaged: bool) -> list[Block]:
-        """The frames of the ``SimpleBlock`` or ``BlockGroup`` whose data is ``data[s:stop]``."""
+    def _blocks_in(self, out: list[Block], data: memoryview, cid: int, s: int, stop: int,
+                   base: int, timecode: int, damaged: bool) -> None:
+        """Append the frames of the ``SimpleBlock`` or ``BlockGroup`` at ``data[s:stop]``."""
         if cid == _BLOCK_GROUP:
             bsz = data[s + 1] if s + 1 < stop else 0
             if data[s] == _BLOCK and bsz & 0x80 and bsz != 0xFF:  # the Block first: usual
                 s, bend = s + 2, s + 2 + (bsz & 0x7F)
                 if bend > stop:
-                    return []
+                    return
                 stop = bend
             else:
                 span = self._block_in_group(data, s, stop)
                 if span is None:
-                    return []
+                    return
                 s, stop = span
         track = data[s] if s < stop else 0
         if track & 0x80 and s + 4 <= stop and not data[s + 3] & 0x06:  # 1-byte track, no lacing
             rel = data[s + 1] << 8 | data[s + 2]
             if rel & 0x8000:
                 rel -= 0x10000
-            return [_TUPLE_NEW(Block, (track & 0x7F, (timecode + rel) * self.timecode_scale_ns,
-                                       base + s, data[s + 4:stop], damaged))]
-        return self._frames_of_block(data, s, stop, base, timecode, damaged=damaged)
+            out.append(_TUPLE_NEW(Block, (track & 0x7F,
+                                          (timecode + rel) * self.timecode_scale_ns, base + s,
+                                          data[s + 4:stop], damaged)))
+        else:
+            out.extend(self._frames_of_block(data, s, stop, base, timecode, damaged=damaged))
 
     def _bad_child(self, damaged: bool, at: int, end: int, pos: int, what: str,
                    data: memoryview | bytes) -> None:
