@@ -5,14 +5,20 @@ In one run, on the fixture and on a real-layout 30 fps recording with its IMU tr
 CRC'd cluster per capture, IMU at 1.6 kHz), each measured in a fresh process, best of
 ``--repeat`` passes (files in page cache):
 
-- ``PyAV demux (floor)``: ``av.open`` and every packet's bytes;
+- ``PyAV demux (floor)``: ``av.open`` and every packet copied out as ``bytes`` (nothing
+  converted, nothing checked);
 - ``reader``: :meth:`devices.kinect.mkv.MkvRecording.frames` with ``verify_crc=True`` and
-  ``False``, every depth, IR and colour frame touched (``depth_mm[0, 0]``, ``data[0]``);
-- ``SDK playback``: Microsoft's libk4arecord through pyk4a-bundle (every capture's depth, IR
-  and colour, then every IMU sample), run by ``benchmarks/sdk_playback.py`` with the Python of
-  ``--sdk-python`` (a virtual environment with ``pip install pyk4a-bundle "numpy<2"``); the row
-  says so when it is absent. The first capture's depth, IR, colour and device timestamps are
-  compared on both sides (digest).
+  ``False``: every depth and IR image converted from the recorded big-endian ``b16g`` to a
+  native uint16 array (the reader always does this), every colour JPEG copied out as
+  ``bytes``, every IMU sample unpacked; then one pixel of each image and one byte of each
+  colour frame read (``depth_mm[0, 0]``, ``ir_counts[0, 0]``, ``data[0]``);
+- ``SDK playback``: Microsoft's libk4arecord through pyk4a-bundle, run by
+  ``benchmarks/sdk_playback.py`` with the Python of ``--sdk-python`` (a virtual environment
+  with ``pip install pyk4a-bundle "numpy<2"``; the row says so when it is absent): every
+  capture (libk4arecord converts depth and IR to native uint16 and copies the colour out of
+  the block, as the reader does), the same pixel and byte read, then every IMU sample. The
+  first capture's depth, IR, colour and device timestamps are compared on both sides
+  (digest).
 
 Minor page faults (``ru_minflt``) of the best pass are printed beside each time.
 
@@ -25,11 +31,13 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import resource
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -81,8 +89,10 @@ def reader_pass(path: Path, verify_crc: bool) -> str:
 
 def one(kind: str, path: Path, repeat: int) -> None:
     """Child process: time ``kind`` on ``path``; print JSON."""
-    fn = {"floor": lambda: demux_only(path), "crc": lambda: reader_pass(path, True),
-          "nocrc": lambda: reader_pass(path, False)}[kind]
+    runs: dict[str, Callable[[], str]] = {
+        "floor": lambda: demux_only(path), "crc": lambda: reader_pass(path, True),
+        "nocrc": lambda: reader_pass(path, False)}
+    fn = runs[kind]
     best, faults, digest, cpu = float("inf"), 0, "", float("inf")
     for _ in range(repeat):
         f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -182,7 +192,9 @@ def main() -> None:
     sdk_python = args.sdk_python if args.sdk_python.exists() else None
     with tempfile.TemporaryDirectory() as tmp:
         print(f"Azure Kinect MKV reading, best of {args.repeat} passes, each kind in a fresh "
-              "process")
+              "process; load average before: " + " ".join(f"{x:.2f}" for x in os.getloadavg()))
+        print("floor: every packet copied out as bytes; reader and SDK: depth and IR converted "
+              "to native uint16, colour copied out, IMU unpacked, one pixel/byte of each read")
         print("| recording | run | ms per pass | CPU ms per pass | minor page faults | "
               "time vs floor | time vs SDK | CPU vs floor | CPU vs SDK |")
         print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
@@ -194,6 +206,7 @@ def main() -> None:
                      f"({long.stat().st_size / 1e6:.0f} MB)")
             for row in table(label, long, args.repeat, sdk_python):
                 print(row, flush=True)
+        print("load average after: " + " ".join(f"{x:.2f}" for x in os.getloadavg()))
 
 
 if __name__ == "__main__":

@@ -609,22 +609,35 @@ def test_the_walker_reads_the_same_blocks_mapped_and_with_read(tmp_path: Path) -
     assert sum(1 for b in blocks if b[0] != 4) == 9
 
 
+def _el(eid: bytes, payload: bytes) -> bytes:  # sizes below 127: one size byte
+    assert len(payload) < 127
+    return eid + bytes([0x80 | len(payload)]) + payload
+
+
+def _block(track: bytes, rel: int, flags: int, body: bytes) -> bytes:
+    return track + rel.to_bytes(2, "big", signed=True) + bytes([flags]) + body
+
+
+def _one_cluster_file(path: Path, children: list[bytes]) -> int:
+    """A Matroska file of one cluster with ``children`` (TimecodeScale 1000 ns); the offset of
+    the cluster's data."""
+    head = (_el(b"\x1a\x45\xdf\xa3", _el(b"\x42\x82", b"matroska"))
+            + b"\x18\x53\x80\x67\x01\xff\xff\xff\xff\xff\xff\xff")  # Segment, unknown size
+    info = _el(b"\x15\x49\xa9\x66", _el(b"\x2a\xd7\xb1", (1000).to_bytes(2, "big")))
+    body = b"".join(children)
+    assert len(body) < 127
+    path.write_bytes(head + info + b"\x1f\x43\xb6\x75" + bytes([0x80 | len(body)]) + body)
+    return len(head) + len(info) + 5
+
+
 def test_the_walker_reads_every_block_form_matroska_allows(tmp_path: Path) -> None:
-    """Hand-written bytes: a plain SimpleBlock, a BlockGroup whose Block is not its first
-    child, a negative relative time, a 2-byte track number, Xiph, fixed-size and EBML lacing.
+    """Hand-written bytes: a plain SimpleBlock, BlockGroups with their Block first (as
+    k4arecorder writes IMU samples) and not first, negative relative times, a 2-byte track
+    number, Xiph, fixed-size and EBML lacing.
     """
     from devices.kinect.ebml import Walker
 
-    def el(eid: bytes, payload: bytes) -> bytes:  # sizes below 127: one size byte
-        assert len(payload) < 127
-        return eid + bytes([0x80 | len(payload)]) + payload
-
-    def block(track: bytes, rel: int, flags: int, body: bytes) -> bytes:
-        return track + rel.to_bytes(2, "big", signed=True) + bytes([flags]) + body
-
-    head = (el(b"\x1a\x45\xdf\xa3", el(b"\x42\x82", b"matroska"))
-            + b"\x18\x53\x80\x67\x01\xff\xff\xff\xff\xff\xff\xff")  # Segment, unknown size
-    info = el(b"\x15\x49\xa9\x66", el(b"\x2a\xd7\xb1", (1000).to_bytes(2, "big")))
+    el, block = _el, _block
     children = [
         el(b"\xe7", (200).to_bytes(2, "big")),  # Timecode 200 (x 1000 ns)
         el(b"\xa3", block(b"\x81", 5, 0x80, b"abcd")),
@@ -633,16 +646,16 @@ def test_the_walker_reads_every_block_form_matroska_allows(tmp_path: Path) -> No
         el(b"\xa3", block(b"\x81", 9, 0x82, b"\x02\x01\x02" + b"A" + b"BB" + b"CCC")),  # Xiph
         el(b"\xa3", block(b"\x81", 11, 0x84, b"\x01" + b"1234")),  # fixed: 2 x 2 bytes
         el(b"\xa3", block(b"\x81", 13, 0x86, b"\x02\x82\xc0" + b"pq" + b"rst" + b"u")),  # EBML
+        el(b"\xa0", el(b"\xa1", block(b"\x83", -1, 0, b"imu!")) + el(b"\x9b", b"\x01")),
     ]
-    body = b"".join(children)
-    cluster = b"\x1f\x43\xb6\x75" + bytes([0x80 | len(body)]) + body
     p = tmp_path / "forms.mkv"
-    p.write_bytes(head + info + cluster)
-    base = len(head) + len(info) + 5  # the cluster's data
     starts = []
-    at = base
+    at = _one_cluster_file(p, children)
     for c in children:
-        starts.append(at + 2 + (5 if c[0] == 0xA0 else 0))  # in a group: BlockDuration, A1
+        if c[0] == 0xA0:  # the Block's bytes in a group: after its own header (+ BlockDuration)
+            starts.append(at + 4 + (3 if c[2] == 0x9B else 0))
+        else:
+            starts.append(at + 2)
         at += len(c)
     for use_mmap in (True, False):
         w = Walker(p, use_mmap=use_mmap)
@@ -657,5 +670,22 @@ def test_the_walker_reads_every_block_form_matroska_allows(tmp_path: Path) -> No
             (1, 211_000, starts[5], b"12", False), (1, 211_000, starts[5], b"34", False),
             (1, 213_000, starts[6], b"pq", False), (1, 213_000, starts[6], b"rst", False),
             (1, 213_000, starts[6], b"u", False),
+            (3, 199_000, starts[7], b"imu!", False),
         ]
         assert not w.damage
+
+
+def test_a_block_shorter_than_its_header_is_damage_not_a_frame(tmp_path: Path) -> None:
+    from devices.kinect.ebml import Walker
+
+    p = tmp_path / "short.mkv"
+    at = _one_cluster_file(p, [
+        _el(b"\xe7", b"\x64"),
+        _el(b"\xa0", _el(b"\xa1", b"\x83\x00") + _el(b"\x9b", b"\x01")),  # 2 of 4 bytes
+        _el(b"\xa3", _block(b"\x81", 0, 0x80, b"ok"))])
+    w = Walker(p)
+    got = [(b.track, b.time_ns, bytes(b.data)) for b in w.blocks()]
+    w.close()
+    assert got == [(1, 100_000, b"ok")]
+    assert [d.start_byte for d in w.damage] == [at + 3 + 4]
+    assert "shorter than its header" in w.damage[0].what

@@ -23,6 +23,7 @@ import io
 import logging
 import mmap
 import os
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +58,10 @@ _BLOCK = 0xA1
 _CRC32 = 0xBF
 _VOID = 0xEC
 _CLUSTER_ID_BYTES = b"\x1f\x43\xb6\x75"
-_TUPLE_NEW = tuple.__new__  # a Block without NamedTuple's keyword handling
+_TUPLE_NEW = tuple.__new__
+#: A BlockGroup's head when its Block comes first, both with 1-byte sizes, and a 1-byte track:
+#: (BlockGroup ID, size, Block ID, size, track, relative time, flags).
+_GROUP_HEAD = struct.Struct(">BBBBBhB").unpack_from  # a Block without NamedTuple's keyword handling
 
 _LEVEL1 = {0x114D9B74: "SeekHead", _INFO: "Info", _TRACKS: "Tracks", 0x1254C367: "Tags",
            0x1941A469: "Attachments", _CLUSTER: "Cluster", 0x1C53BB6B: "Cues",
@@ -480,9 +484,23 @@ class Walker:
         damaged = not self._check_crc(pos, "Cluster", data, None, cluster=True)
         timecode: int | None = None
         out: list[Block] = []
+        append = out.append
+        scale = self.timecode_scale_ns
         n = len(data)
         p = 0
         while p < n:
+            if timecode is not None and p + 8 <= n:  # k4arecorder's IMU sample: the hot path
+                cid, gsz, bid, bsz, track, rel, flags = _GROUP_HEAD(data, p)
+                if (cid == _BLOCK_GROUP and bid == _BLOCK and gsz & bsz & track & 0x80
+                        and not flags & 0x06 and gsz != 0xFF and bsz != 0xFF):
+                    stop = p + 2 + (gsz & 0x7F)
+                    bend = p + 4 + (bsz & 0x7F)
+                    if p + 8 <= bend <= stop <= n:
+                        append(_TUPLE_NEW(Block, (track & 0x7F, (timecode + rel) * scale,
+                                                  data_start + p + 4, data[p + 8:bend],
+                                                  damaged)))
+                        p = stop
+                        continue
             cid = data[p]
             sz = data[p + 1] if p + 1 < n else 0
             if cid & 0x80 and sz & 0x80 and sz != 0xFF and cid in _CLUSTER_CHILDREN:
