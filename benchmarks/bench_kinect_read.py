@@ -2,8 +2,9 @@
 
 In one run, on the fixture and on a real-layout 30 fps recording with its IMU track
 (``tests.kinect_synth.write_k4arecorder_mkv``: the fixture's capture, varied per frame, one
-CRC'd cluster per capture, IMU at 1.6 kHz), each measured in a fresh process, best of
-``--repeat`` passes (files in page cache):
+CRC'd cluster per capture, IMU at 1.6 kHz), each kind measured in ``--rounds`` fresh
+processes taken in turn (floor, reader with CRC-32, without, SDK, then again), best of
+``--repeat`` passes each (files in page cache):
 
 - ``PyAV demux (floor)``: ``av.open`` and every packet copied out as ``bytes`` (nothing
   converted, nothing checked);
@@ -22,7 +23,7 @@ CRC'd cluster per capture, IMU at 1.6 kHz), each measured in a fresh process, be
 
 Minor page faults (``ru_minflt``) of the best pass are printed beside each time.
 
-Run: ``python benchmarks/bench_kinect_read.py [--repeat 5] [--seconds 3]
+Run: ``python benchmarks/bench_kinect_read.py [--repeat 5] [--rounds 3] [--seconds 3]
 [--sdk-python .venv-sdk/bin/python]``.
 """
 
@@ -140,14 +141,28 @@ def build_real_layout(src: Path, out: Path, seconds: float) -> Path:
                                  start_offset_ns=rec.info.start_offset_us * 1000)
 
 
-def table(label: str, path: Path, repeat: int, sdk_python: Path | None) -> list[str]:
+def _best(a: dict[str, object] | None, b: dict[str, object] | None) -> dict[str, object] | None:
+    """The faster of two measurements (its CPU time the lower of both)."""
+    if a is None or b is None:
+        return a or b
+    best = dict(a if float(a["seconds"]) <= float(b["seconds"]) else b)  # type: ignore[arg-type]
+    best["cpu_seconds"] = min(float(a["cpu_seconds"]), float(b["cpu_seconds"]))  # type: ignore[arg-type]
+    return best
+
+
+def table(label: str, path: Path, repeat: int, sdk_python: Path | None,
+          rounds: int) -> list[str]:
     me = Path(__file__).resolve()
     rows = []
-    res = {k: measure(sys.executable, me, ["--one", k, str(path), str(repeat)])
-           for k in ("floor", "crc", "nocrc")}
-    sdk = None
-    if sdk_python is not None and sdk_python.exists():
-        sdk = measure(str(sdk_python), me.parent / "sdk_playback.py", [str(path), str(repeat)])
+    res: dict[str, dict[str, object] | None] = dict.fromkeys(("floor", "crc", "nocrc", "sdk"))
+    for _ in range(rounds):  # every kind once a round: a burst of load hits all alike
+        for k in ("floor", "crc", "nocrc"):
+            res[k] = _best(res[k], measure(sys.executable, me,
+                                           ["--one", k, str(path), str(repeat)]))
+        if sdk_python is not None and sdk_python.exists():
+            res["sdk"] = _best(res["sdk"], measure(str(sdk_python), me.parent / "sdk_playback.py",
+                                                   [str(path), str(repeat)]))
+    sdk = res["sdk"]
     floor = res["floor"]
     assert floor is not None
     floor_s = float(floor["seconds"])  # type: ignore[arg-type]
@@ -179,6 +194,8 @@ def main() -> None:
     ap.add_argument("--one", nargs=3, metavar=("KIND", "PATH", "REPEAT"), help=argparse.SUPPRESS)
     ap.add_argument("--mkv", type=Path, default=FIXTURE)
     ap.add_argument("--repeat", type=int, default=5, help="passes per process (best is kept)")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="fresh processes per kind, taken in turn (best is kept)")
     ap.add_argument("--seconds", type=float, default=3.0,
                     help="length of the real-layout 30 fps recording (0: none)")
     ap.add_argument("--sdk-python", type=Path, default=ROOT / ".venv-sdk" / "bin" / "python",
@@ -191,20 +208,22 @@ def main() -> None:
         raise SystemExit(f"{args.mkv} does not exist; give --mkv RECORDING.mkv")
     sdk_python = args.sdk_python if args.sdk_python.exists() else None
     with tempfile.TemporaryDirectory() as tmp:
-        print(f"Azure Kinect MKV reading, best of {args.repeat} passes, each kind in a fresh "
-              "process; load average before: " + " ".join(f"{x:.2f}" for x in os.getloadavg()))
+        load = " ".join(f"{x:.2f}" for x in os.getloadavg())
+        print(f"Azure Kinect MKV reading, best of {args.rounds} fresh processes per kind (taken "
+              f"in turn) of {args.repeat} passes each; load average before: {load}")
         print("floor: every packet copied out as bytes; reader and SDK: depth and IR converted "
               "to native uint16, colour copied out, IMU unpacked, one pixel/byte of each read")
         print("| recording | run | ms per pass | CPU ms per pass | minor page faults | "
               "time vs floor | time vs SDK | CPU vs floor | CPU vs SDK |")
         print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
-        for row in table("fixture (1 capture)", args.mkv, args.repeat, sdk_python):
+        for row in table("fixture (1 capture)", args.mkv, args.repeat, sdk_python,
+                         args.rounds):
             print(row, flush=True)
         if args.seconds > 0:
             long = build_real_layout(args.mkv, Path(tmp) / "real30.mkv", args.seconds)
             label = (f"k4arecorder layout, 30 fps + IMU, {args.seconds:g} s "
                      f"({long.stat().st_size / 1e6:.0f} MB)")
-            for row in table(label, long, args.repeat, sdk_python):
+            for row in table(label, long, args.repeat, sdk_python, args.rounds):
                 print(row, flush=True)
         print("load average after: " + " ".join(f"{x:.2f}" for x in os.getloadavg()))
 
