@@ -58,10 +58,10 @@ _BLOCK = 0xA1
 _CRC32 = 0xBF
 _VOID = 0xEC
 _CLUSTER_ID_BYTES = b"\x1f\x43\xb6\x75"
-_TUPLE_NEW = tuple.__new__
+_TUPLE_NEW = tuple.__new__  # a Block without NamedTuple's argument handling
 #: A BlockGroup's head when its Block comes first, both with 1-byte sizes, and a 1-byte track:
 #: (BlockGroup ID, size, Block ID, size, track, relative time, flags).
-_GROUP_HEAD = struct.Struct(">BBBBBhB").unpack_from  # a Block without NamedTuple's keyword handling
+_GROUP_HEAD = struct.Struct(">BBBBBhB").unpack_from
 
 _LEVEL1 = {0x114D9B74: "SeekHead", _INFO: "Info", _TRACKS: "Tracks", 0x1254C367: "Tags",
            0x1941A469: "Attachments", _CLUSTER: "Cluster", 0x1C53BB6B: "Cues",

@@ -421,7 +421,8 @@ class ReadReport:
     truncated_at_byte
         Where the file ends before its structure does (None when it does not).
     last_track_time_us
-        Time in the file of the last frame delivered, in microseconds.
+        Time in the file of the latest frame delivered, in microseconds (set when the pass
+        ends or is stopped).
     finished
         False while the pass is running or when the caller stopped early.
     """
