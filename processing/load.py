@@ -25,6 +25,7 @@ from io import BytesIO
 from pathlib import Path
 from typing import Any
 
+from isal.isal_zlib import crc32 as _crc32  # zlib's CRC-32 at 12 GB/s (zlib's: 2)
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -190,9 +191,9 @@ def chunk_payload(body: bytes, *, validate_crc: bool = True) -> tuple[int, int, 
         raise ChunkError(f"{compression} decompression failed ({err})") from err
     if len(data) != usize:
         raise ChunkError(f"chunk decompressed to {len(data)} bytes, its header says {usize}")
-    if validate_crc and ucrc and zlib.crc32(data) != ucrc:
+    if validate_crc and ucrc and (found := _crc32(data)) != ucrc:
         raise ChunkError(f"chunk CRC mismatch (expected {ucrc:#010x}, "
-                         f"found {zlib.crc32(data):#010x})")
+                         f"found {found:#010x})")
     return start, end, data
 
 
