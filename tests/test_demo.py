@@ -3,6 +3,7 @@ checked analytically."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 from pathlib import Path
 
@@ -64,7 +65,11 @@ def test_demo_ends_with_its_validation_report(demo) -> None:
     (lat,) = metrics["sync"]["camera_latency"]
     assert lat["device"] == "kinect" and lat["against"] == "em" and lat["applied"] is True
     assert 20.0 < lat["latency_ms"] < 45.0 and lat["correlation"] > 0.8
-    assert "camera-latency" in report.read_text()
+    html = report.read_text()
+    assert 'id="camera-latency"' in html
+    shown = re.search(r'data-key="sync\.camera_latency\.0\.latency_ms" data-value="([^"]+)"',
+                      html)
+    assert shown is not None and float(shown.group(1)) == lat["latency_ms"]
 
 
 def test_demo_writes_a_session_and_describes_it(demo) -> None:
