@@ -2,10 +2,11 @@
 
     PYTHONPATH=$PWD python benchmarks/bench_report.py [--session S.mcap] [--keep DIR]
 
-Without ``--session`` it first simulates ``benchmarks/rigs/sim-report.yaml`` for 10 minutes of
-virtual time (``touchrig simulate``; not timed). Then, in one run, each on the old reading
-path (``benchmarks/oldpath.py``: one pass over the chunks per topic, no chunk cache) and on
-the current one (``Session.streams``: one pass for all topics, chunks cached per Session):
+Without ``--session`` it first simulates ``--rig`` (default ``benchmarks/rigs/sim-report.yaml``)
+for ``--duration`` (10 minutes) of virtual time (``touchrig simulate``; not timed). Then, in
+one run, each on the old reading path (``benchmarks/oldpath.py``: one pass over the chunks
+per topic, no chunk cache) and on the current one (``Session.streams``: one pass for all
+topics, chunks cached per Session):
 
 - reading every stream the report uses into arrays, the floor of any report of this session;
 - ``build_report`` in process, per stage (read, sync, validate, figures, write);
@@ -14,8 +15,9 @@ the current one (``Session.streams``: one pass for all topics, chunks cached per
 
 ``--no-old`` skips the old path.
 
-Contact attributes are included when the session has a camera and a contact file exists
-beside it (``SESSION.contact.mcap``).
+When the session has a camera (``benchmarks/rigs/sim-report-camera.yaml``), ``touchrig
+contact`` runs first in a fresh interpreter, timed, and writes ``SESSION.contact.mcap`` beside
+the session, which the report runs then read; the goal is checked on contact + report.
 """
 
 from __future__ import annotations
@@ -40,13 +42,13 @@ def _env() -> dict[str, str]:
     return dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 
 
-def simulate(out: Path, duration_s: float) -> Path:
+def simulate(out: Path, duration_s: float, rig: Path = RIG) -> Path:
     t0 = time.perf_counter()
-    p = subprocess.run([*TOUCHRIG, "simulate", str(RIG), "--out", str(out), "--duration",
+    p = subprocess.run([*TOUCHRIG, "simulate", str(rig), "--out", str(out), "--duration",
                         str(duration_s), "--start", "2026-01-01T00:00:00Z"], cwd=REPO,
                        env=_env(), capture_output=True, text=True, check=True)
     path = Path(p.stdout.strip().splitlines()[-1])
-    print(f"setup: simulated {duration_s:.0f} s of {RIG.name} in {time.perf_counter() - t0:.1f} s"
+    print(f"setup: simulated {duration_s:.0f} s of {rig.name} in {time.perf_counter() - t0:.1f} s"
           f" -> {path} ({path.stat().st_size / 1e6:.1f} MB)")
     return path
 
@@ -130,6 +132,29 @@ def cli(session: Path, out: Path, old: bool) -> tuple[float, float, float, str]:
     return wall, cpu, rss, next(x for x in reversed(lines) if not x.startswith("maxrss"))
 
 
+def contact(session: Path) -> tuple[float, float, int] | None:
+    """``touchrig contact`` of the session's camera in a fresh interpreter (wall s, CPU s
+    with its workers, frames), writing ``SESSION.contact.mcap`` beside it; None without a
+    camera."""
+    import json
+
+    from processing.session import open_session
+
+    s = open_session(session)
+    if not any(s.schema_name(t) == "foxglove.RawImage" and "depth" in t for t in s.topics):
+        return None
+    out = session.with_name(session.name[:-5] + ".contact.mcap")
+    out.unlink(missing_ok=True)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    p = subprocess.run([*TOUCHRIG, "contact", str(session), "--out", str(out), "--json"],
+                       cwd=REPO, env=_env(), capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, int(json.loads(p.stdout)["frames"])
+
+
 def run_cli(mode: str, session: str, out: str) -> int:
     """The child of :func:`cli`: ``touchrig report`` (on the old path when asked), then its
     own peak RSS (the forked figure workers are not in it)."""
@@ -146,33 +171,11 @@ def run_cli(mode: str, session: str, out: str) -> int:
     return code
 
 
-def main() -> int:
-    if sys.argv[1:2] == ["--run-cli"]:
-        return run_cli(*sys.argv[2:5])
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--session", type=Path, help="an existing session (default: simulate one)")
-    ap.add_argument("--duration", type=float, default=600.0, help="virtual s to simulate")
-    ap.add_argument("--keep", type=Path, help="folder for the session and reports (default: "
-                    "a temporary one)")
-    ap.add_argument("--no-old", action="store_true", help="skip the old reading path")
-    ap.add_argument("--stages", type=int, metavar="N", help="only the reading stages' CPU "
-                    "time on both paths, alternating, best of N")
-    args = ap.parse_args()
-    work = args.keep or Path(tempfile.mkdtemp(prefix="bench_report_"))
-    work.mkdir(parents=True, exist_ok=True)
-    session = args.session or simulate(work, args.duration)
-    if args.stages:
-        print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-        stages(session, args.stages)
-        return 0
-    paths = [False] if args.no_old else [True, False]
+def _results(session: Path, paths: list[bool], reads: dict[bool, tuple[float, int]],
+             runs: dict[bool, Any], clis: dict[bool, Any], cam: tuple[float, float, int] | None,
+             load: list[float], no_old: bool) -> None:
+    """Print the run's table, the load and the goal."""
     name = {True: "old", False: "new"}
-    load = [os.getloadavg()[0]]
-    reads = {old: read_compared(session, old) for old in paths}
-    in_process(session, work / "warm-up", False)  # imports and page cache, not timed
-    runs = {old: in_process(session, work / f"inproc-{name[old]}", old) for old in paths}
-    clis = {old: cli(session, work / f"cli-{name[old]}", old) for old in paths[::-1]}
-    load.append(os.getloadavg()[0])
     res = runs[False][1]
     comps = res.metrics["comparisons"]
     ok = sum(c["status"] == "ok" for c in comps)
@@ -181,7 +184,7 @@ def main() -> int:
     print(f"session {session.name} ({session.stat().st_size / 1e6:.1f} MB): {samples} samples "
           f"in the compared streams, {len(comps)} compared attributes ({ok} computed), "
           f"{figs} figures, report {res.html.stat().st_size / 1e6:.2f} MB")
-    if not args.no_old:
+    if not no_old:
         a, b = runs[True][1].metrics["comparisons"], comps
         same = [x["overall"] for x in a] == [x["overall"] for x in b]
         print(f"old and new paths give the same comparison figures: {same}")
@@ -202,10 +205,50 @@ def main() -> int:
     row("touchrig report (fresh interpreter)", {o: clis[o][0] for o in paths})
     row("  its CPU time (user + sys, with workers)", {o: clis[o][1] for o in paths})
     row("  its peak RSS, MB (main process)", {o: clis[o][2] for o in paths})
+    cli_s = clis[False][0]
+    if cam is not None:
+        print(f"{'touchrig contact (fresh interpreter)':<46} {cam[0]:8.2f}   "
+              f"({cam[2]} frames, {cam[2] / cam[0]:.1f} frames/s)")
+        print(f"{'  its CPU time (user + sys, with workers)':<46} {cam[1]:8.2f}")
+        cli_s += cam[0]
+        print(f"{'touchrig contact + touchrig report':<46} {cli_s:8.2f}")
     print(f"load average during the run: {load[0]:.1f} at the start, {load[1]:.1f} at the end, "
           f"on {os.cpu_count()} cores")
-    cli_s = clis[False][0]
-    print(f"goal: under 60 s on two cores: {'met' if cli_s < 60 else 'NOT met'}")
+    print(f"goal: under 60 s on two cores{' (contact included)' if cam else ''}: "
+          f"{'met' if cli_s < 60 else 'NOT met'}")
+
+
+def main() -> int:
+    if sys.argv[1:2] == ["--run-cli"]:
+        return run_cli(*sys.argv[2:5])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--session", type=Path, help="an existing session (default: simulate one)")
+    ap.add_argument("--duration", type=float, default=600.0, help="virtual s to simulate")
+    ap.add_argument("--rig", type=Path, default=RIG, help="rig to simulate (default: "
+                    "benchmarks/rigs/sim-report.yaml; sim-report-camera.yaml adds the camera)")
+    ap.add_argument("--keep", type=Path, help="folder for the session and reports (default: "
+                    "a temporary one)")
+    ap.add_argument("--no-old", action="store_true", help="skip the old reading path")
+    ap.add_argument("--stages", type=int, metavar="N", help="only the reading stages' CPU "
+                    "time on both paths, alternating, best of N")
+    args = ap.parse_args()
+    work = args.keep or Path(tempfile.mkdtemp(prefix="bench_report_"))
+    work.mkdir(parents=True, exist_ok=True)
+    session = args.session or simulate(work, args.duration, args.rig)
+    if args.stages:
+        print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+        stages(session, args.stages)
+        return 0
+    paths = [False] if args.no_old else [True, False]
+    name = {True: "old", False: "new"}
+    load = [os.getloadavg()[0]]
+    cam = contact(session)
+    reads = {old: read_compared(session, old) for old in paths}
+    in_process(session, work / "warm-up", False)  # imports and page cache, not timed
+    runs = {old: in_process(session, work / f"inproc-{name[old]}", old) for old in paths}
+    clis = {old: cli(session, work / f"cli-{name[old]}", old) for old in paths[::-1]}
+    load.append(os.getloadavg()[0])
+    _results(session, paths, reads, runs, clis, cam, load, args.no_old)
     print(clis[False][3])
     return 0
 
