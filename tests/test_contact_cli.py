@@ -298,3 +298,38 @@ def test_contact_on_a_killed_session_without_its_summary(
     assert outs[1]["frames"] == outs[0]["frames"] == len(sim_frames["frames"])
     assert outs[1]["statuses"] == outs[0]["statuses"]
     assert outs[1]["contact_frames"] == outs[0]["contact_frames"] > 0
+
+
+def test_the_arm_shape_does_not_pile_up_displaced_copies(sim_frames: dict[str, Any]) -> None:
+    """A new shape keeps the old one only where it could not see the arm: with the held shape
+    moved by 6 mm (an arm marker seen off its centre), re-taking the shape of the same,
+    unobstructed view must not add the displaced copy (it used to: 2 400 arm points grew to
+    9 400 in 28 s of a session, and the contact area with them)."""
+    from devices.kinect.calibration import KinectCalibration
+    from devices.kinect.emulator import FIXTURE_CALIBRATION_JSON
+    from processing.contact.hands import parse_backend
+    from processing.contact.pipeline import ContactProcessor, Options
+
+    cal = KinectCalibration.from_json(FIXTURE_CALIBRATION_JSON, depth_mode="NFOV_UNBINNED",
+                                      color_resolution="720P")
+    proc = ContactProcessor(cal, parse_backend("joints", cal), Options(track_arm_marker=False))
+    depth = sim_frames["frames"][0]["depth"]  # before any contact: the arm in plain view
+    assert proc._update_shape(0.0, depth, None, None)
+    assert proc.arm is not None
+    first = len(proc.arm.points_mm)
+    assert first > 1000
+    for k in range(1, 4):
+        proc.offset = np.array([6.0, 0.0, 0.0])
+        assert proc._update_shape(float(k), depth, None, None)
+        # a few points a time at the depth holes of the arm's edges, where nothing is seen;
+        # keeping every displaced point added 30 % at the first re-take
+        assert len(proc.arm.points_mm) < (1 + 0.1 * k) * first
+    # what the view cannot show is kept: the arm's points behind a nearer object
+    hidden = depth.copy()
+    hidden[200:300, 250:400] = np.where(hidden[200:300, 250:400] > 0,
+                                        hidden[200:300, 250:400] - 100, 0)  # 10 cm in front
+    before = proc.arm.points_mm.copy()
+    proc.offset = np.zeros(3)
+    assert proc._update_shape(5.0, hidden, None, None)
+    kept = proc._hidden(before, hidden, None)
+    assert kept.any() and not kept.all()

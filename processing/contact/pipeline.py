@@ -73,6 +73,7 @@ class Options:
     out_of_reach_mm: float = 120.0
     clear_mm: float = 25.0
     shape_interval_s: float = 1.0
+    occluded_mm: float = 10.0  # an old arm point this far behind the depth seen is hidden
     track_arm_marker: bool = True
     rigid_tolerance_mm: float = 1.0
 
@@ -183,6 +184,7 @@ class ContactProcessor:
             old = self.arm.points_mm + self.offset
             d, _ = cKDTree(new_pts).query(old, distance_upper_bound=1.5 * self.opt.voxel_mm)
             lack = ~np.isfinite(d)
+            lack[lack] = self._hidden(old[lack], depth, hand)
             new_pts = np.concatenate([new_pts, old[lack]])
             new_n = np.concatenate([new_n, self.arm.normals[lack]])
         plane = fa.plane if fa.plane is not None else (self.forearm.plane if self.forearm
@@ -196,6 +198,29 @@ class ContactProcessor:
         self.arm_marker_ref = marker
         self.shapes += 1
         return True
+
+    def _hidden(self, points_mm: np.ndarray, depth: np.ndarray, hand: HandModel | None
+                ) -> np.ndarray:
+        """Which old arm points the new shape could not have seen: near the hand (left out
+        of it on purpose), behind something nearer the camera (the hand, the other arm), or
+        where the depth image has no measurement. A point in plain view that the new shape
+        lacks is not kept: keeping it would pile a displaced copy of the surface on the arm
+        at every shape (a marker seen off its centre moves the old shape by millimetres),
+        and each copy would count in the contact area."""
+        hidden = np.zeros(len(points_mm), dtype=bool)
+        if not len(points_mm):
+            return hidden
+        if hand is not None:
+            hidden |= hand.sdf(points_mm) <= self.opt.clear_mm / 2
+        cam = self.cal.depth
+        uv, ok = cam.project_points(points_mm)
+        u = np.round(uv[:, 0]).astype(np.int64)
+        v = np.round(uv[:, 1]).astype(np.int64)
+        ok &= (u >= 0) & (u < cam.width_px) & (v >= 0) & (v < cam.height_px)
+        seen = np.zeros(len(points_mm))
+        seen[ok] = depth[v[ok], u[ok]]
+        hidden |= ~ok | (seen <= 0) | (seen < points_mm[:, 2] - self.opt.occluded_mm)
+        return hidden
 
     # -- frames ------------------------------------------------------------------------------
 
@@ -318,6 +343,7 @@ class ContactProcessor:
         return {"method": o.method, "hand": self.backend.name, "voxel_mm": o.voxel_mm,
                 "plane_mm": o.plane_mm, "angle_deg": o.angle_deg,
                 "mesh_step_mm": o.mesh_step_mm, "reach_mm": o.reach_mm,
-                "shape_interval_s": o.shape_interval_s, "roi_lo_mm": list(o.roi.lo_mm),
+                "shape_interval_s": o.shape_interval_s, "occluded_mm": o.occluded_mm,
+                "roi_lo_mm": list(o.roi.lo_mm),
                 "roi_hi_mm": list(o.roi.hi_mm), "shapes": self.shapes,
                 "meshes_built": self.meshes_built}
