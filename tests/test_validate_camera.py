@@ -95,3 +95,12 @@ def test_a_device_against_the_truth_takes_its_declared_tolerance() -> None:
     assert specs["kinect-area-truth"].tolerance is None  # the declared one has none
     assert specs["kinect-depth-truth"].tolerance is None
     assert specs["em-velocity-truth"].tolerance is None  # em is only ever a reference
+
+
+def test_camera_latency_against_the_truth_when_the_rig_has_no_tracker() -> None:
+    t_ref, t_cam = np.arange(0, 15, 1 / 100), np.arange(0, 15, 1 / 30)
+    truth = _m("truth", "truth", t_ref, _speed(t_ref))
+    cam = _m("kinect", "camera", t_cam, _speed(t_cam - 0.02))
+    (row,) = correct_camera_latency({"truth": truth, "kinect": cam})
+    assert row["against"] == "truth" and row["applied"] is True
+    assert row["latency_ms"] == pytest.approx(20.0, abs=1.5)
