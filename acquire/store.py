@@ -21,22 +21,18 @@ import ctypes
 import functools
 import json
 import logging
-import threading
 import time
-import types
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, NoReturn, Self
 
-import mcap.writer
 import zstandard
-from isal.isal_zlib import crc32
 from mcap.records import Attachment, Channel, Message, Metadata
 from mcap.records import Schema as McapSchema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
+from acquire.mcap_writer import Buffer, ChunkedMcapWriter
 from devices.base import StreamSpec
 from devices.errors import TouchrigError
 from devices.schemas import RecordedSchema, Schema
@@ -63,10 +59,6 @@ __all__ = ["PROFILE", "SessionWriter", "StoreError"]
 #: MCAP profile written in the header.
 PROFILE = ""  # Foxglove's readers expect the empty profile for protobuf/json channels
 
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                "none": CompressionType.NONE}
-
-
 def _records(path: Path) -> Iterator[Any]:
     """Every whole record of an MCAP file, stopping quietly at a broken tail."""
     with open(path, "rb") as f:
@@ -76,24 +68,6 @@ def _records(path: Path) -> Iterator[Any]:
             log.info("%s: copy stops at a broken record (%s)", path, err)
 
 
-
-class _ChunkZstd:
-    """Stands in for ``zstandard`` in :mod:`mcap.writer`, which compresses every chunk with
-    ``zstandard.compress(data)`` (level 3, one thread) and has no option for it: a chunk is
-    compressed by the compressor of the :class:`SessionWriter` writing in this thread (set
-    before each message), by ``zstandard.compress`` otherwise (any other mcap Writer)."""
-
-    local = threading.local()
-
-    def compress(self, data: bytes) -> bytes:
-        compressor: zstandard.ZstdCompressor | None = getattr(self.local, "compressor", None)
-        return (compressor or zstandard).compress(data)
-
-
-mcap.writer.zstandard = _ChunkZstd()  # type: ignore[attr-defined,assignment]
-# mcap's writer checks every chunk and the data section with zlib.crc32 (2 GB/s); ISA-L's is
-# the same CRC-32 at 12 GB/s (a quarter of a camera stream's write cost otherwise)
-mcap.writer.zlib = types.SimpleNamespace(crc32=crc32)  # type: ignore[attr-defined,assignment]
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters
 
@@ -164,22 +138,16 @@ class SessionWriter:
             self._stream = path_or_stream
             self._owns_stream = False
         _keep_chunk_memory()
-        self._writer = Writer(self._stream, chunk_size=chunk_size_bytes,
-                              compression=_COMPRESSION[compression])
-        self._writer.start(profile=PROFILE, library=library)
-        self._add_message = self._writer.add_message
+        zc = None
         if compression == "zstd":
             params = zstandard.ZstdCompressionParameters.from_level(
                 compression_level, threads=compression_threads,
                 **({"hash_log": 12} if compression_level <= 1 else {}))
             zc = zstandard.ZstdCompressor(compression_params=params)
-            add, local = self._writer.add_message, _ChunkZstd.local
-
-            def add_message(*args: Any, **kwargs: Any) -> None:
-                local.compressor = zc
-                add(*args, **kwargs)
-
-            self._add_message = add_message
+        self._writer = ChunkedMcapWriter(self._stream, chunk_size_bytes=chunk_size_bytes,
+                                         compression=compression, zstd=zc)
+        self._writer.start(profile=PROFILE, library=library)
+        self._add_message = self._writer.add_message
         self._schemas: dict[tuple[str, str, bytes], int] = {}
         self._channels: dict[str, int] = {}
         self._channel_schema: dict[str, Schema] = {}
@@ -280,7 +248,7 @@ class SessionWriter:
             elif isinstance(r, Metadata):
                 self.add_metadata(r.name, r.metadata)
             elif isinstance(r, Attachment):
-                self._guard(self._writer.add_attachment, r.log_time, r.create_time, r.name,
+                self._guard(self._writer.add_attachment, r.create_time, r.log_time, r.name,
                             r.media_type, r.data)
         return n
 
@@ -290,19 +258,25 @@ class SessionWriter:
 
     # -- writing -----------------------------------------------------------------------
 
-    def write(self, channel_id: int, data: bytes, *, log_time_ns: int, publish_time_ns: int,
-              sequence: int = 0) -> None:
-        """Write one encoded message; flushes when the flush interval has passed."""
+    def write(self, channel_id: int, data: Buffer | tuple[Buffer, ...], *, log_time_ns: int,
+              publish_time_ns: int, sequence: int = 0) -> None:
+        """Write one encoded message; flushes when the flush interval has passed.
+
+        ``data`` is the message's bytes, or a tuple of buffers that make them up (written
+        one after the other without being joined: a protobuf header and an image's pixels),
+        which are kept, not copied, until their chunk is written: they must not change
+        before the next :meth:`flush`.
+        """
         if self.failed is not None:
             raise StoreError(f"the session file stopped accepting data: {self.failed}")
         try:
-            self._add_message(channel_id, log_time_ns, data,
-                              publish_time_ns if publish_time_ns > 0 else 0,
-                              sequence & 0xFFFFFFFF)
+            n = self._add_message(channel_id, log_time_ns, data,
+                                  publish_time_ns if publish_time_ns > 0 else 0,
+                                  sequence & 0xFFFFFFFF)
         except OSError as err:
             self._guard_failed(err)
         self.messages_written += 1
-        self.bytes_written += len(data)
+        self.bytes_written += n
         if _monotonic_ns() - self._last_flush >= self._flush_interval_ns:
             self.flush()
 
@@ -364,12 +338,13 @@ class SessionWriter:
         try:
             if self.failed is None:
                 try:
-                    self._writer.finish()  # type: ignore[no-untyped-call]
+                    self._writer.finish()
                 except OSError as err:
                     self.failed = err
                     raise StoreError(err.errno, f"finishing {self.path} failed: "
                                      f"{err.strerror or err}") from err
         finally:
+            self._writer.abandon()  # the chunk thread ends (it has ended if finish succeeded)
             if self._owns_stream:
                 try:
                     self._stream.close()

@@ -26,21 +26,20 @@ the ``kinect/import`` metadata say what was skipped and where the file broke.
 
 from __future__ import annotations
 
-import contextlib
 import datetime as dt
 import json
 import logging
 import math
 import platform
-import queue
 import socket
 import sys
-import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from acquire import __version__
 from acquire.store import SessionWriter
@@ -48,6 +47,7 @@ from devices.base import StreamSpec
 from devices.kinect.frames import ReadReport
 from devices.kinect.mkv import MkvRecording
 from devices.kinect.recording import STREAMS, recording_items, stream_specs
+from devices.schemas import ProtobufSchema
 from devices.sessionfile import MD_TOUCHRIG, TIME_BASE_REAL
 
 log = logging.getLogger(__name__)
@@ -140,8 +140,6 @@ def _resolve_out(mkv: Path, out: Path) -> Path:
     return out
 
 
-_END = object()
-
 _IMU_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"acc_time_us":%d,"gyro_time_us":%d,'
              '"acc_mps2":[%r,%r,%r],"gyro_radps":[%r,%r,%r],"temperature_c":null}')
 
@@ -161,48 +159,70 @@ def imu_json(payload: dict[str, Any], log_time_ns: int) -> bytes | None:
                          *values)).encode()
 
 
-def _encoded(rec: MkvRecording, specs: list[StreamSpec], device: str, streams: list[str],
-             log_offset_ns: int, depth: int = 32) -> Iterator[tuple[str, bytes, int, int, int]]:
-    """(stream, message bytes, log_time ns, publish_time ns, sequence) in file order.
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte, n = n & 0x7F, n >> 7
+        out.append(byte | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
 
-    The recording is read and its messages encoded in a thread of their own, ``depth``
-    messages ahead: reading, CRC-32, numpy and zstd release the GIL, so the reader runs while
-    the writer's thread waits on zstd. ``log_time`` is ``log_offset_ns`` + device time.
+
+def with_data_field(msg: Any, data: Any) -> tuple[bytes, memoryview]:
+    """A protobuf message and its ``data`` bytes field as two buffers, the pixels not copied.
+
+    ``msg`` has every field but ``data`` set; returned are its serialised fields followed by
+    ``data``'s tag and length, and a byte view of ``data`` (a C-contiguous array or bytes).
+    Joined, they are a message protobuf parses as ``msg`` with ``data`` set (a parser takes
+    fields in any order). Encoding a depth or IR frame through ``SerializeToString`` or
+    ``Schema.encode`` copies its 0.7 MB at least once more.
     """
-    schemas = {s.name: s.schema for s in specs}
-    q: queue.Queue[Any] = queue.Queue(maxsize=depth)
-    stop = threading.Event()
+    view = memoryview(data).cast("B")
+    number = msg.DESCRIPTOR.fields_by_name["data"].number
+    return (msg.SerializeToString() + _varint(number << 3 | 2) + _varint(view.nbytes), view)
 
-    def produce() -> None:
-        try:
-            for item in recording_items(rec, device=device, streams=streams):
-                log_ns = log_offset_ns + item.device_time_us * 1000
-                data = imu_json(item.payload, log_ns) if item.stream == "imu" else None
-                if data is None:
-                    data = schemas[item.stream].encode(item.payload, log_ns, item.frame_id)
-                q.put((item.stream, data, log_ns, item.device_time_us * 1000, item.seq))
-                if stop.is_set():
-                    return
-            q.put(_END)
-        except BaseException as err:  # handed to the writing thread, raised there
-            q.put(err)
 
-    reader = threading.Thread(target=produce, name="kinect-import-read", daemon=True)
-    reader.start()
-    try:
-        while True:
-            got = q.get()
-            if got is _END:
-                return
-            if isinstance(got, BaseException):
-                raise got
-            yield got
-    finally:
-        stop.set()
-        while reader.is_alive():  # unblock a reader waiting on a full queue
-            with contextlib.suppress(queue.Empty):
-                q.get(timeout=0.05)
-        reader.join()
+def _encoders(specs: list[StreamSpec]) -> dict[str, Callable[[Any, int, str], Any]]:
+    """Per stream, payload -> message bytes (or buffers) for :meth:`SessionWriter.write`."""
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    def jpeg(frame: Any, ts: int, frame_id: str) -> tuple[bytes, memoryview]:
+        msg = CompressedImage(frame_id=frame_id, format="jpeg")
+        msg.timestamp.FromNanoseconds(ts)
+        return with_data_field(msg, frame.data)
+
+    def raw(build: Callable[[Any, int, str], Any]) -> Callable[[Any, int, str], Any]:
+        def encode(arr: Any, ts: int, frame_id: str) -> tuple[bytes, memoryview]:
+            return with_data_field(build(arr, ts, frame_id), np.ascontiguousarray(arr))
+        return encode
+
+    def imu(encode: Callable[[Any, int, str], bytes]) -> Callable[[Any, int, str], bytes]:
+        return lambda p, ts, frame_id: imu_json(p, ts) or encode(p, ts, frame_id)
+
+    out: dict[str, Callable[[Any, int, str], Any]] = {}
+    for spec in specs:
+        schema = spec.schema
+        if spec.name in ("depth", "ir") and schema.name == "foxglove.RawImage" and \
+                isinstance(schema, ProtobufSchema):
+            out[spec.name] = raw(schema.build)
+        elif spec.name == "color" and schema.name == "foxglove.CompressedImage":
+            out[spec.name] = jpeg
+        elif spec.name == "imu":
+            out[spec.name] = imu(schema.encode)
+        else:
+            out[spec.name] = schema.encode
+    return out
+
+
+def _encoded(rec: MkvRecording, specs: list[StreamSpec], device: str, streams: list[str],
+             log_offset_ns: int) -> Iterator[tuple[str, Any, int, int, int]]:
+    """(stream, message bytes or buffers, log_time ns, publish_time ns, sequence) in file
+    order; ``log_time`` is ``log_offset_ns`` + device time."""
+    encoders = _encoders(specs)
+    for item in recording_items(rec, device=device, streams=streams):
+        log_ns = log_offset_ns + item.device_time_us * 1000
+        yield (item.stream, encoders[item.stream](item.payload, log_ns, item.frame_id), log_ns,
+               item.device_time_us * 1000, item.seq)
 
 
 def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str = "kinect",

@@ -1,0 +1,475 @@
+"""An MCAP writer whose chunks are compressed and written by threads of their own.
+
+``mcap.writer.Writer`` compresses every chunk in the thread that adds the message which fills
+it, with ``zstandard.compress`` at zstd's default level on one thread, and has no option for
+either; while it compresses, nothing else is encoded, and while it writes, nothing is
+compressed. :class:`ChunkedMcapWriter` writes the same file (the same records, summary,
+indexes and CRCs; ``mcap.records`` classes for every record but the Message and Chunk
+headers, see below) as a pipeline:
+
+- the calling thread assembles a chunk: a list of its records' bytes, the messages' data
+  referenced, not copied;
+- a compression thread checks it (CRC-32) and compresses it, zstd with the caller's
+  :class:`zstandard.ZstdCompressor` (its level and threads), lz4 or none;
+- a write thread writes the Chunk record, its MessageIndex records and keeps its ChunkIndex
+  for the summary, in the order the chunks were closed.
+
+zstd, the CRC and file writes release the GIL, so on two cores compression and writing run
+beside the next chunk's assembly. At most ``queue_chunks`` chunks wait at each stage (the
+caller blocks then), so memory stays bounded at a few chunk sizes.
+
+Records outside the chunks (metadata, attachments) follow the chunks closed before them, the
+open chunk staying open, as with ``mcap.writer.Writer``: given the same calls and no
+compression, the two write the same bytes. :meth:`flush` and :meth:`finish` wait until both
+threads have written everything before them: when :meth:`flush` returns, every record so far
+is with the operating system. An error of either thread (a full disk) is raised by the next
+call.
+
+The Message record's header (31 bytes a message; an IMU chunk has thousands) and the Chunk
+record's header (so that the compressed bytes go to the file as zstd returns them instead
+of being copied twice through ``mcap.records.Chunk.write``'s buffer) are packed here from
+the MCAP specification's layout; the tests hold both to ``mcap.records``' own output.
+"""
+
+from __future__ import annotations
+
+import queue
+import struct
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from io import BufferedWriter, RawIOBase
+from typing import IO, Any
+
+from isal.isal_zlib import crc32  # zlib's CRC-32 at about 6x the speed
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+
+__all__ = ["MCAP_MAGIC", "Buffer", "ChunkedMcapWriter", "chunk_head", "message_head"]
+
+#: What a message's data may be given as.
+Buffer = bytes | bytearray | memoryview
+
+#: The 8 bytes that open and close an MCAP file.
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+#: A Message record up to its data (MCAP spec): opcode, record length (u64), channel id
+#: (u16), sequence (u32), log_time and publish_time (u64, ns).
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIXED = 22  # channel id + sequence + two times, bytes
+#: A Chunk record up to its compression name: opcode, record length, message start and end
+#: time, uncompressed size (u64), uncompressed CRC-32 (u32), the name's length (u32).
+_CHUNK_HEAD = struct.Struct("<BQQQQII")
+_CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8  # the fixed fields after the record length, bytes
+_U64 = struct.Struct("<Q")
+_FOOTER_HEAD = struct.Struct("<BQQQ")  # opcode, length, summary start, summary offset start
+_STOP = None
+
+
+def _end(rb: RecordBuilder) -> bytes:
+    """The bytes a RecordBuilder holds (it starts again empty)."""
+    return rb.end()  # type: ignore[no-any-return,no-untyped-call]
+
+
+def _record(rec: Any) -> bytes:
+    """One record's bytes, by its own ``mcap.records`` class."""
+    rb = RecordBuilder()
+    rec.write(rb)
+    return _end(rb)
+
+
+def message_head(channel_id: int, sequence: int, log_time: int, publish_time: int,
+                 data_length: int) -> bytes:
+    """A Message record's bytes up to its data (what ``mcap.records.Message.write`` writes
+    before the data)."""
+    return _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + data_length, channel_id,
+                              sequence, log_time, publish_time)
+
+
+def chunk_head(compression: str, *, message_start_time: int, message_end_time: int,
+               uncompressed_size: int, uncompressed_crc: int, data_length: int) -> bytes:
+    """A Chunk record's bytes up to its (compressed) records: what
+    ``mcap.records.Chunk.write`` writes before them."""
+    name = compression.encode()
+    return (_CHUNK_HEAD.pack(Opcode.CHUNK, _CHUNK_FIXED + len(name) + data_length,
+                             message_start_time, message_end_time, uncompressed_size,
+                             uncompressed_crc, len(name))
+            + name + _U64.pack(data_length))
+
+
+@dataclass
+class _OpenChunk:
+    """A chunk being assembled: its records' bytes in order, not yet joined."""
+
+    parts: list[Buffer] = field(default_factory=list)
+    size: int = 0
+    messages: int = 0
+    start_ns: int = 0
+    end_ns: int = 0
+    index: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
+
+
+@dataclass
+class _Record:
+    """A record outside the chunks, and what to do with its (offset, length) once written."""
+
+    data: bytes
+    written: Callable[[int, int], None]
+
+
+@dataclass
+class _PackedChunk:
+    """A compressed chunk on its way to the file."""
+
+    head: bytes
+    data: list[Buffer]
+    data_length: int
+    chunk: _OpenChunk
+
+
+def _compressor(compression: str, zstd: Any) -> tuple[str, Callable[[_OpenChunk], list[Any]]]:
+    """(name written in the Chunk record, function of a chunk to its compressed pieces)."""
+    if compression == "zstd":
+        if zstd is None:
+            raise ValueError("zstd compression needs a zstandard.ZstdCompressor")
+
+        def compress_zstd(c: _OpenChunk) -> list[Any]:
+            cobj = zstd.compressobj(size=c.size)  # the frame says its size, as mcap's does
+            pieces = [piece for part in c.parts if (piece := cobj.compress(part))]
+            pieces.append(cobj.flush())
+            return pieces
+        return "zstd", compress_zstd
+    if compression == "lz4":
+        import lz4.frame  # mcap's reader needs it too
+
+        def compress_lz4(c: _OpenChunk) -> list[Any]:
+            return [lz4.frame.compress(b"".join(c.parts))]
+        return "lz4", compress_lz4
+    if compression == "none":
+        return "", lambda c: c.parts
+    raise ValueError(f"compression {compression!r}: use zstd, lz4 or none")
+
+
+class _Stage:
+    """A thread that hands every item of its queue, in order, to ``work``; started on the
+    first item. ``work`` is skipped once ``failed()`` says an error is pending."""
+
+    def __init__(self, name: str, work: Callable[[Any], None], depth: int,
+                 on_error: Callable[[BaseException], None],
+                 failed: Callable[[], bool]) -> None:
+        self._name, self._work, self._on_error, self._failed = name, work, on_error, failed
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=depth)
+        self._thread: threading.Thread | None = None
+
+    def put(self, item: Any) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name=self._name, daemon=True)
+            self._thread.start()
+        self._queue.put(item)
+
+    def join(self) -> None:
+        """Wait until every item so far has been handled."""
+        self._queue.join()
+
+    def stop(self) -> None:
+        if self._thread is not None:
+            self._queue.put(_STOP)
+            self._thread.join()
+            self._thread = None
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            try:
+                if item is _STOP:
+                    return
+                if not self._failed():
+                    self._work(item)
+            except BaseException as err:  # raised in the caller's thread by its next call
+                self._on_error(err)
+            finally:
+                self._queue.task_done()
+
+
+class ChunkedMcapWriter:
+    """Writes one MCAP file; chunks are compressed and written by threads of their own.
+
+    Parameters
+    ----------
+    stream
+        A binary stream positioned at the file's start (a raw stream is buffered). Never
+        closed here.
+    chunk_size_bytes
+        A chunk is closed once its uncompressed records pass this size, bytes.
+    compression
+        ``zstd``, ``lz4`` or ``none``.
+    zstd
+        The :class:`zstandard.ZstdCompressor` for zstd chunks (level and threads are its own).
+    queue_chunks
+        Chunks that may wait at each stage before the caller blocks.
+    """
+
+    def __init__(self, stream: IO[bytes], *, chunk_size_bytes: int, compression: str,
+                 zstd: Any = None, queue_chunks: int = 2) -> None:
+        self._stream: IO[bytes] = (BufferedWriter(stream) if isinstance(stream, RawIOBase)
+                                   else stream)
+        try:
+            self._offset = self._stream.tell()
+        except OSError:  # a pipe: the file starts here
+            self._offset = 0
+        self._chunk_size = chunk_size_bytes
+        self._compression, self._compress = _compressor(compression, zstd)
+        self._chunk = _OpenChunk()
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._stats = Statistics(attachment_count=0, channel_count=0,
+                                 channel_message_counts={}, chunk_count=0, message_count=0,
+                                 message_end_time=0, message_start_time=0, metadata_count=0,
+                                 schema_count=0)
+        self._error: BaseException | None = None
+        failed = self._failed
+        self._writing = _Stage("mcap-write", self._write_chunk, queue_chunks, self._fail,
+                               failed)
+        self._compressing = _Stage("mcap-compress", self._pack_chunk, queue_chunks,
+                                   self._fail, failed)
+
+    # -- the data section ------------------------------------------------------------------
+
+    def start(self, *, profile: str, library: str) -> None:
+        """Write the magic and the Header record."""
+        self._write(MCAP_MAGIC + _record(Header(profile=profile, library=library)))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Add a Schema record (in the next chunk and the summary); return its id."""
+        schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
+        self._schemas[schema.id] = schema
+        self._stats.schema_count += 1
+        self._add_to_chunk(_record(schema))
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: dict[str, str]) -> int:
+        """Add a Channel record (in the next chunk and the summary); return its id."""
+        channel = Channel(id=len(self._channels) + 1, topic=topic,
+                          message_encoding=message_encoding, metadata=metadata,
+                          schema_id=schema_id)
+        self._channels[channel.id] = channel
+        self._stats.channel_count += 1
+        self._add_to_chunk(_record(channel))
+        return channel.id
+
+    def add_message(self, channel_id: int, log_time: int, data: Buffer | tuple[Buffer, ...],
+                    publish_time: int, sequence: int) -> int:
+        """Add one Message record to the open chunk; return the length of its data, bytes.
+
+        ``data`` is the message's bytes (another buffer is copied), or a tuple of buffers
+        that make them up (a header and an image's pixels, say), kept as they are: those must
+        not change until the chunk is written (the next :meth:`flush` at the latest). Times
+        in ns, ``sequence`` a u32.
+        """
+        c = self._chunk
+        index = c.index.get(channel_id)
+        if index is None:
+            index = c.index[channel_id] = []
+        index.append((log_time, c.size))
+        if type(data) is tuple:
+            n = sum(map(len, data))
+            c.parts.append(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + n, channel_id,
+                                              sequence, log_time, publish_time))
+            c.parts.extend(data)
+        else:
+            if type(data) is not bytes:  # a buffer the caller may reuse: copied
+                data = bytes(data)  # type: ignore[arg-type]
+            n = len(data)
+            c.parts.append(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + n, channel_id,
+                                              sequence, log_time, publish_time))
+            c.parts.append(data)
+        c.size += n + 31
+        if c.messages:
+            c.start_ns, c.end_ns = min(c.start_ns, log_time), max(c.end_ns, log_time)
+        else:
+            c.start_ns = c.end_ns = log_time
+        c.messages += 1
+        counts = self._stats.channel_message_counts
+        counts[channel_id] = counts.get(channel_id, 0) + 1
+        if c.size > self._chunk_size:
+            self._close_chunk()
+        return n
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write a Metadata record (after the chunks closed so far, as mcap's writer does:
+        the open chunk stays open)."""
+        def index(offset: int, length: int) -> None:
+            self._metadata_indexes.append(MetadataIndex(offset=offset, length=length,
+                                                        name=name))
+        self._put(_Record(_record(Metadata(name=name, metadata=data)), index))
+        self._stats.metadata_count += 1
+
+    def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str,
+                       data: bytes) -> None:
+        """Write an Attachment record (after the chunks closed so far; times in ns)."""
+        def index(offset: int, length: int) -> None:
+            self._attachment_indexes.append(AttachmentIndex(
+                offset=offset, length=length, log_time=log_time, create_time=create_time,
+                data_size=len(data), name=name, media_type=media_type))
+        self._put(_Record(_record(Attachment(create_time=create_time, log_time=log_time,
+                                             name=name, media_type=media_type, data=data)),
+                          index))
+        self._stats.attachment_count += 1
+
+    def flush(self) -> None:
+        """Close the open chunk (unless it has no message), write everything, flush."""
+        self._close_chunk()
+        self._drain()
+        self._stream.flush()
+
+    def finish(self) -> None:
+        """Write the last chunk, DataEnd, the summary, the Footer and the closing magic.
+
+        Does not close the stream.
+        """
+        self.flush()
+        self.abandon()
+        self._write(_record(DataEnd(data_section_crc=0)))
+        start = self._offset
+        rb = RecordBuilder()
+        offsets: list[SummaryOffset] = []
+        groups: list[tuple[Opcode, list[Any]]] = [
+            (Opcode.SCHEMA, list(self._schemas.values())),
+            (Opcode.CHANNEL, list(self._channels.values())),
+            (Opcode.STATISTICS, [self._statistics()]),
+            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
+            (Opcode.METADATA_INDEX, self._metadata_indexes),
+        ]
+        for opcode, records in groups:
+            group_start = rb.count
+            for rec in records:
+                rec.write(rb)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=start + group_start,
+                                         group_length=rb.count - group_start))
+        offsets_start = start + rb.count
+        for off in offsets:
+            off.write(rb)
+        summary = _end(rb)
+        crc = crc32(_FOOTER_HEAD.pack(Opcode.FOOTER, 20, start, offsets_start), crc32(summary))
+        self._write(summary + _record(Footer(summary_start=start,
+                                             summary_offset_start=offsets_start,
+                                             summary_crc=crc)) + MCAP_MAGIC)
+        self._stream.flush()
+
+    def abandon(self) -> None:
+        """End the compression and write threads once they have handled what they hold
+        (nothing more is written after a failure)."""
+        self._compressing.stop()
+        self._writing.stop()
+
+    # -- inside ------------------------------------------------------------------------------
+
+    def _failed(self) -> bool:
+        return self._error is not None
+
+    def _fail(self, err: BaseException) -> None:
+        if self._error is None:
+            self._error = err
+
+    def _statistics(self) -> Statistics:
+        s = self._stats
+        s.message_count = sum(s.channel_message_counts.values())
+        s.message_start_time = min((i.message_start_time for i in self._chunk_indexes),
+                                   default=0)
+        s.message_end_time = max((i.message_end_time for i in self._chunk_indexes), default=0)
+        return s
+
+    def _add_to_chunk(self, rec: bytes) -> None:
+        c = self._chunk
+        c.parts.append(rec)
+        c.size += len(rec)
+
+    def _close_chunk(self) -> None:
+        """Hand the open chunk on to be compressed (kept open while it has no message)."""
+        if self._error is not None:
+            raise self._error
+        if not self._chunk.messages:
+            return
+        self._stats.chunk_count += 1
+        chunk, self._chunk = self._chunk, _OpenChunk()
+        self._put(chunk)
+
+    def _put(self, item: _OpenChunk | _Record) -> None:
+        if self._error is not None:
+            raise self._error
+        self._compressing.put(item)
+
+    def _drain(self) -> None:
+        """Wait until every closed chunk is written; raise an error of either thread."""
+        self._compressing.join()
+        self._writing.join()
+        if self._error is not None:
+            raise self._error
+
+    def _write(self, data: Buffer) -> None:
+        self._stream.write(data)
+        self._offset += len(data)
+
+    def _pack_chunk(self, c: _OpenChunk | _Record) -> None:
+        """The compression thread: CRC-32 and compression of one chunk."""
+        if isinstance(c, _Record):
+            self._writing.put(c)
+            return
+        crc = 0
+        for part in c.parts:
+            crc = crc32(part, crc)
+        data = self._compress(c)
+        n = sum(map(len, data))
+        head = chunk_head(self._compression, message_start_time=c.start_ns,
+                          message_end_time=c.end_ns, uncompressed_size=c.size,
+                          uncompressed_crc=crc, data_length=n)
+        if data is not c.parts:
+            c.parts = []  # the messages' memory goes back before the file write
+        self._writing.put(_PackedChunk(head, data, n, c))
+
+    def _write_chunk(self, p: _PackedChunk | _Record) -> None:
+        """The write thread: one Chunk record, its MessageIndex records, its ChunkIndex; or
+        another record."""
+        start = self._offset
+        if isinstance(p, _Record):
+            self._write(p.data)
+            p.written(start, len(p.data))
+            return
+        c = p.chunk
+        self._write(p.head)
+        for piece in p.data:
+            self._write(piece)
+        chunk_length = self._offset - start
+        rb = RecordBuilder()
+        offsets = {}
+        for channel_id, records in c.index.items():
+            offsets[channel_id] = self._offset + rb.count
+            MessageIndex(channel_id=channel_id, records=records).write(rb)
+        self._write(_end(rb))
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=c.start_ns, message_end_time=c.end_ns,
+            chunk_start_offset=start, chunk_length=chunk_length,
+            message_index_offsets=offsets,
+            message_index_length=self._offset - start - chunk_length,
+            compression=self._compression, compressed_size=p.data_length,
+            uncompressed_size=c.size))
