@@ -79,6 +79,8 @@ _CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8  # the fixed fields after the record length
 _U64 = struct.Struct("<Q")
 _FOOTER_HEAD = struct.Struct("<BQQQ")  # opcode, length, summary start, summary offset start
 _STOP = None
+#: Message data below this size are copied into the chunk's buffer, larger are referenced.
+_SMALL_BYTES = 16384
 
 
 def _end(rb: RecordBuilder) -> bytes:
@@ -114,9 +116,15 @@ def chunk_head(compression: str, *, message_start_time: int, message_end_time: i
 
 @dataclass
 class _OpenChunk:
-    """A chunk being assembled: its records' bytes in order, not yet joined."""
+    """A chunk being assembled: its records' bytes in order, not yet joined.
+
+    Records and message data under :data:`_SMALL_BYTES` are copied into ``small``; larger
+    data are referenced in ``parts`` (after the small bytes before them), so that a chunk of
+    IMU samples is a few buffers, not thousands, for the compressor and CRC to take in.
+    """
 
     parts: list[Buffer] = field(default_factory=list)
+    small: bytearray = field(default_factory=bytearray)
     size: int = 0
     messages: int = 0
     start_ns: int = 0
@@ -290,18 +298,20 @@ class ChunkedMcapWriter:
         if index is None:
             index = c.index[channel_id] = []
         index.append((log_time, c.size))
-        if type(data) is tuple:
-            n = sum(map(len, data))
-            c.parts.append(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + n, channel_id,
-                                              sequence, log_time, publish_time))
-            c.parts.extend(data)
-        else:
-            if type(data) is not bytes:  # a buffer the caller may reuse: copied
-                data = bytes(data)  # type: ignore[arg-type]
-            n = len(data)
-            c.parts.append(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + n, channel_id,
-                                              sequence, log_time, publish_time))
-            c.parts.append(data)
+        pieces = data if type(data) is tuple else (data,)
+        n = sum(map(len, pieces)) if len(pieces) > 1 else len(data)  # type: ignore[arg-type]
+        small = c.small
+        small += _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + n, channel_id, sequence,
+                                    log_time, publish_time)
+        for piece in pieces:
+            if len(piece) < _SMALL_BYTES:
+                small += piece
+            else:
+                if pieces is not data and type(piece) is not bytes:
+                    piece = bytes(piece)  # a buffer the caller may reuse: copied
+                c.parts.append(small)
+                c.parts.append(piece)
+                small = c.small = bytearray()
         c.size += n + 31
         if c.messages:
             c.start_ns, c.end_ns = min(c.start_ns, log_time), max(c.end_ns, log_time)
@@ -401,7 +411,7 @@ class ChunkedMcapWriter:
 
     def _add_to_chunk(self, rec: bytes) -> None:
         c = self._chunk
-        c.parts.append(rec)
+        c.small += rec
         c.size += len(rec)
 
     def _close_chunk(self) -> None:
@@ -412,6 +422,8 @@ class ChunkedMcapWriter:
             return
         self._stats.chunk_count += 1
         chunk, self._chunk = self._chunk, _OpenChunk()
+        if chunk.small:
+            chunk.parts.append(chunk.small)
         self._put(chunk)
 
     def _put(self, item: _OpenChunk | _Record) -> None:

@@ -145,12 +145,17 @@ def test_a_buffer_given_alone_is_copied_buffers_in_a_tuple_are_not(tmp_path: Pat
     path = tmp_path / "s.mcap"
     w = SessionWriter(path)
     ch = w.add_channel("/a/b", SIG)
-    buf = bytearray(b"first")
-    w.write(ch, buf, log_time_ns=1, publish_time_ns=1)
-    buf[:] = b"later"  # a caller reusing its buffer does not change what was written
+    small, large = bytearray(b"first"), bytearray(b"a" * 100_000)
+    w.write(ch, small, log_time_ns=1, publish_time_ns=1)
+    w.write(ch, large, log_time_ns=2, publish_time_ns=2)
+    pixels = np.zeros(50_000, np.uint8)
+    w.write(ch, (b"head", memoryview(pixels)), log_time_ns=3, publish_time_ns=3)
+    small[:] = b"later"  # a caller reusing its buffer does not change what was written
+    large[:10] = b"b" * 10
     w.finish()
     with open(path, "rb") as f:
-        assert [m.data for _, _, m in make_reader(f).iter_messages()] == [b"first"]
+        assert [m.data for _, _, m in make_reader(f).iter_messages()] == [
+            b"first", b"a" * 100_000, b"head" + bytes(50_000)]
 
 
 class _FailingStream(io.RawIOBase):
