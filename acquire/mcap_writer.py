@@ -37,6 +37,7 @@ import queue
 import struct
 import threading
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from io import BufferedWriter, RawIOBase
 from typing import IO, Any
@@ -145,31 +146,37 @@ class _PackedChunk:
     """A compressed chunk on its way to the file."""
 
     head: bytes
-    data: list[Buffer]
-    data_length: int
+    data: bytes
     chunk: _OpenChunk
 
 
-def _compressor(compression: str, zstd: Any) -> tuple[str, Callable[[_OpenChunk], list[Any]]]:
-    """(name written in the Chunk record, function of a chunk to its compressed pieces)."""
-    if compression == "zstd":
-        if zstd is None:
-            raise ValueError("zstd compression needs a zstandard.ZstdCompressor")
+def _compressor(compression: str, zstd_params: Any) -> tuple[str, Callable[[bytes], bytes]]:
+    """(name written in the Chunk record, function of a chunk's records to their compressed
+    bytes).
 
-        def compress_zstd(c: _OpenChunk) -> list[Any]:
-            cobj = zstd.compressobj(size=c.size)  # the frame says its size, as mcap's does
-            pieces = [piece for part in c.parts if (piece := cobj.compress(part))]
-            pieces.append(cobj.flush())
-            return pieces
+    zstd compresses with a :class:`zstandard.ZstdCompressor` of ``zstd_params`` per thread
+    (one compressor is not for two threads at once); the frame says its content size, as
+    ``mcap``'s does.
+    """
+    if compression == "zstd":
+        import zstandard
+
+        local = threading.local()
+
+        def compress_zstd(records: bytes) -> bytes:
+            zc = getattr(local, "zc", None)
+            if zc is None:
+                zc = local.zc = zstandard.ZstdCompressor(compression_params=zstd_params)
+            return zc.compress(records)
         return "zstd", compress_zstd
     if compression == "lz4":
         import lz4.frame  # mcap's reader needs it too
 
-        def compress_lz4(c: _OpenChunk) -> list[Any]:
-            return [lz4.frame.compress(b"".join(c.parts))]
+        def compress_lz4(records: bytes) -> bytes:
+            return lz4.frame.compress(records)  # type: ignore[no-any-return]
         return "lz4", compress_lz4
     if compression == "none":
-        return "", lambda c: c.parts
+        return "", lambda records: records
     raise ValueError(f"compression {compression!r}: use zstd, lz4 or none")
 
 
@@ -226,14 +233,18 @@ class ChunkedMcapWriter:
         A chunk is closed once its uncompressed records pass this size, bytes.
     compression
         ``zstd``, ``lz4`` or ``none``.
-    zstd
-        The :class:`zstandard.ZstdCompressor` for zstd chunks (level and threads are its own).
+    zstd_params
+        :class:`zstandard.ZstdCompressionParameters` of zstd chunks (zstd's default level 3
+        when None); their ``threads`` should be 0: chunks are compressed side by side instead.
+    compression_threads
+        Chunks compressed at once, each by a thread of its own (at least 1).
     queue_chunks
-        Chunks that may wait at each stage before the caller blocks.
+        Closed chunks that may be on their way to the file before the caller blocks.
     """
 
     def __init__(self, stream: IO[bytes], *, chunk_size_bytes: int, compression: str,
-                 zstd: Any = None, queue_chunks: int = 2) -> None:
+                 zstd_params: Any = None, compression_threads: int = 2,
+                 queue_chunks: int = 4) -> None:
         self._stream: IO[bytes] = (BufferedWriter(stream) if isinstance(stream, RawIOBase)
                                    else stream)
         try:
@@ -241,7 +252,9 @@ class ChunkedMcapWriter:
         except OSError:  # a pipe: the file starts here
             self._offset = 0
         self._chunk_size = chunk_size_bytes
-        self._compression, self._compress = _compressor(compression, zstd)
+        self._compression, self._compress = _compressor(compression, zstd_params)
+        self._threads = max(1, compression_threads)
+        self._pool: ThreadPoolExecutor | None = None
         self._chunk = _OpenChunk()
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
@@ -253,11 +266,8 @@ class ChunkedMcapWriter:
                                  message_end_time=0, message_start_time=0, metadata_count=0,
                                  schema_count=0)
         self._error: BaseException | None = None
-        failed = self._failed
-        self._writing = _Stage("mcap-write", self._write_chunk, queue_chunks, self._fail,
-                               failed)
-        self._compressing = _Stage("mcap-compress", self._pack_chunk, queue_chunks,
-                                   self._fail, failed)
+        self._writing = _Stage("mcap-write", self._write_item, queue_chunks, self._fail,
+                               self._failed)
 
     # -- the data section ------------------------------------------------------------------
 
@@ -298,20 +308,19 @@ class ChunkedMcapWriter:
         if index is None:
             index = c.index[channel_id] = []
         index.append((log_time, c.size))
-        pieces = data if type(data) is tuple else (data,)
-        n = sum(map(len, pieces)) if len(pieces) > 1 else len(data)  # type: ignore[arg-type]
+        pieces: tuple[Buffer, ...] = data if type(data) is tuple else (data,)  # type: ignore[assignment]
+        n = sum(map(len, pieces)) if len(pieces) > 1 else len(pieces[0])
         small = c.small
         small += _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + n, channel_id, sequence,
                                     log_time, publish_time)
         for piece in pieces:
             if len(piece) < _SMALL_BYTES:
                 small += piece
-            else:
-                if pieces is not data and type(piece) is not bytes:
-                    piece = bytes(piece)  # a buffer the caller may reuse: copied
-                c.parts.append(small)
-                c.parts.append(piece)
-                small = c.small = bytearray()
+                continue
+            c.parts.append(small)
+            # a buffer given alone is copied (the caller may reuse it), a tuple's are kept
+            c.parts.append(piece if pieces is data or type(piece) is bytes else bytes(piece))
+            small = c.small = bytearray()
         c.size += n + 31
         if c.messages:
             c.start_ns, c.end_ns = min(c.start_ns, log_time), max(c.end_ns, log_time)
@@ -389,8 +398,10 @@ class ChunkedMcapWriter:
     def abandon(self) -> None:
         """End the compression and write threads once they have handled what they hold
         (nothing more is written after a failure)."""
-        self._compressing.stop()
         self._writing.stop()
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
 
     # -- inside ------------------------------------------------------------------------------
 
@@ -424,16 +435,17 @@ class ChunkedMcapWriter:
         chunk, self._chunk = self._chunk, _OpenChunk()
         if chunk.small:
             chunk.parts.append(chunk.small)
-        self._put(chunk)
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="mcap-compress")
+        self._writing.put(self._pool.submit(self._pack_chunk, chunk))
 
-    def _put(self, item: _OpenChunk | _Record) -> None:
+    def _put(self, item: _Record) -> None:
         if self._error is not None:
             raise self._error
-        self._compressing.put(item)
+        self._writing.put(item)
 
     def _drain(self) -> None:
         """Wait until every closed chunk is written; raise an error of either thread."""
-        self._compressing.join()
         self._writing.join()
         if self._error is not None:
             raise self._error
@@ -442,35 +454,33 @@ class ChunkedMcapWriter:
         self._stream.write(data)
         self._offset += len(data)
 
-    def _pack_chunk(self, c: _OpenChunk | _Record) -> None:
-        """The compression thread: CRC-32 and compression of one chunk."""
-        if isinstance(c, _Record):
-            self._writing.put(c)
-            return
-        crc = 0
-        for part in c.parts:
-            crc = crc32(part, crc)
-        data = self._compress(c)
-        n = sum(map(len, data))
+    def _pack_chunk(self, c: _OpenChunk) -> _PackedChunk:
+        """A compression thread: one chunk's records joined (one copy), checked (CRC-32) and
+        compressed, in three calls: zstd and the CRC release the GIL, and a thread that
+        takes it back once a part waits behind the caller's Python (up to 5 ms each time),
+        so a chunk is not compressed part by part."""
+        records = b"".join(c.parts)
+        c.parts = []  # the messages' memory goes back before the file write
+        crc = crc32(records)
+        data = self._compress(records)
+        del records
         head = chunk_head(self._compression, message_start_time=c.start_ns,
                           message_end_time=c.end_ns, uncompressed_size=c.size,
-                          uncompressed_crc=crc, data_length=n)
-        if data is not c.parts:
-            c.parts = []  # the messages' memory goes back before the file write
-        self._writing.put(_PackedChunk(head, data, n, c))
+                          uncompressed_crc=crc, data_length=len(data))
+        return _PackedChunk(head, data, c)
 
-    def _write_chunk(self, p: _PackedChunk | _Record) -> None:
-        """The write thread: one Chunk record, its MessageIndex records, its ChunkIndex; or
-        another record."""
+    def _write_item(self, item: Future[_PackedChunk] | _Record) -> None:
+        """The write thread: one Chunk record (once compressed), its MessageIndex records,
+        its ChunkIndex; or another record."""
         start = self._offset
-        if isinstance(p, _Record):
-            self._write(p.data)
-            p.written(start, len(p.data))
+        if isinstance(item, _Record):
+            self._write(item.data)
+            item.written(start, len(item.data))
             return
+        p = item.result()
         c = p.chunk
         self._write(p.head)
-        for piece in p.data:
-            self._write(piece)
+        self._write(p.data)
         chunk_length = self._offset - start
         rb = RecordBuilder()
         offsets = {}
@@ -483,5 +493,5 @@ class ChunkedMcapWriter:
             chunk_start_offset=start, chunk_length=chunk_length,
             message_index_offsets=offsets,
             message_index_length=self._offset - start - chunk_length,
-            compression=self._compression, compressed_size=p.data_length,
+            compression=self._compression, compressed_size=len(p.data),
             uncompressed_size=c.size))

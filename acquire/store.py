@@ -138,14 +138,13 @@ class SessionWriter:
             self._stream = path_or_stream
             self._owns_stream = False
         _keep_chunk_memory()
-        zc = None
+        params = None
         if compression == "zstd":
             params = zstandard.ZstdCompressionParameters.from_level(
-                compression_level, threads=compression_threads,
-                **({"hash_log": 12} if compression_level <= 1 else {}))
-            zc = zstandard.ZstdCompressor(compression_params=params)
+                compression_level, **({"hash_log": 12} if compression_level <= 1 else {}))
         self._writer = ChunkedMcapWriter(self._stream, chunk_size_bytes=chunk_size_bytes,
-                                         compression=compression, zstd=zc)
+                                         compression=compression, zstd_params=params,
+                                         compression_threads=compression_threads)
         self._writer.start(profile=PROFILE, library=library)
         self._add_message = self._writer.add_message
         self._schemas: dict[tuple[str, str, bytes], int] = {}
