@@ -1,4 +1,6 @@
-"""The session store: one MCAP file per session, written through ``mcap.writer.Writer``.
+"""The session store: one MCAP file per session, written by
+:class:`acquire.mcap_writer.ChunkedMcapWriter` (mcap's records; chunks compressed and written
+by threads of their own, so that encoding goes on meanwhile).
 
 Conventions (the names are :mod:`devices.sessionfile`'s; see the README's MCAP layout):
 
@@ -76,11 +78,12 @@ _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters
 def _keep_chunk_memory() -> bool:
     """Let glibc keep freed chunk buffers for the next chunk instead of unmapping them.
 
-    mcap builds every chunk in a new ``BytesIO`` (16 MiB and more for camera streams); with
-    glibc's defaults each is mapped afresh and returned at once, and the page faults of
-    re-mapping cost a third of writing a camera stream (112 000 minor faults and 170 ms of
-    CPU per 3 s of Azure Kinect depth + IR). Raising the mmap threshold to 64 MiB and the trim
-    threshold to 128 MiB keeps that memory in the heap. No-op off glibc.
+    Every chunk is joined into a new buffer and compressed into another (4 MiB and more for
+    camera streams), and images arrive in buffers of 0.7 MB; with glibc's defaults each is
+    mapped afresh and returned at once, and the page faults of re-mapping cost a third of
+    writing a camera stream (112 000 minor faults and 170 ms of CPU per 3 s of Azure Kinect
+    depth + IR, measured with mcap's writer). Raising the mmap threshold to 64 MiB and the
+    trim threshold to 128 MiB keeps that memory in the heap. No-op off glibc.
     """
     try:
         libc = ctypes.CDLL("libc.so.6")
@@ -111,7 +114,9 @@ class SessionWriter:
         at about 2.5x the speed of zstd's default level 3, to 0.85 of its ratio (1.88 against
         2.23; plain level 1: 1.97 at 1.4x less speed).
     compression_threads
-        Threads zstd compresses a chunk with (0: in the writing thread only).
+        Chunks compressed at once, each by one thread of its own (0 counts as 1); the
+        caller's thread only assembles chunks. 2 keeps both cores of a two-core machine
+        busy while the caller encodes.
     flush_interval_s
         Longest time between flushes, in s.
     library

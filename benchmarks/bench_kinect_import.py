@@ -13,8 +13,8 @@ For each recording it times, best of ``--best-of`` runs of ``--repeat`` passes e
   writer the way ``acquire/store.py`` used to, by replacing its ``zstandard`` module);
 - ``import``: :func:`acquire.importers.kinect.import_recording` to a session file in a
   temporary folder (reader, encoding, chunks compressed and written by their own threads):
-  the default (zstd 1, 2 threads, 16 MiB), and zstd 1 on one thread, zstd -1, lz4 and no
-  compression.
+  the default (zstd 1, two chunks compressed at once, 4 MiB chunks), 16 MiB chunks, one
+  chunk at a time, zstd -1, lz4 and no compression.
 
 Each output is deleted after its pass (the page cache reuses its pages, as when a lab
 machine imports recording after recording). "x real time" is the recording's length over
@@ -148,7 +148,7 @@ def bench(label: str, path: Path, repeat: int, best_of: int, tmp: Path) -> list[
         return run
 
     def importing(compression: str, level: int = 1, threads: int = 2,
-                  chunk_mb: float = 16.0) -> Callable[[Path], object]:
+                  chunk_mb: float = 4.0) -> Callable[[Path], object]:
         return lambda out: import_recording(path, out, compression=compression,
                                             compression_level=level,
                                             compression_threads=threads, chunk_mb=chunk_mb)
@@ -162,8 +162,9 @@ def bench(label: str, path: Path, repeat: int, best_of: int, tmp: Path) -> list[
          lambda out: through_mcap_writer(path, out, 4.0, None)),
         ("before: mcap.writer.Writer + the old zstd (1, 2 threads, 16 MiB)",
          lambda out: through_mcap_writer(path, out, 16.0, before_zc)),
-        ("import, zstd 1, 2 threads, 16 MiB (default)", importing("zstd")),
-        ("import, zstd 1, 1 thread", importing("zstd", threads=0)),
+        ("import, zstd 1, 2 threads, 4 MiB (default)", importing("zstd")),
+        ("import, zstd 1, 2 threads, 16 MiB", importing("zstd", chunk_mb=16.0)),
+        ("import, zstd 1, 1 thread", importing("zstd", threads=1)),
         ("import, zstd -1", importing("zstd", -1)),
         ("import, lz4", importing("lz4")),
         ("import, no compression", importing("none")),

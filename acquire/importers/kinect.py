@@ -228,7 +228,7 @@ def _encoded(rec: MkvRecording, specs: list[StreamSpec], device: str, streams: l
 def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str = "kinect",
                      streams: tuple[str, ...] = STREAMS, compression: str = "zstd",
                      compression_level: int = 1, compression_threads: int = 2,
-                     chunk_mb: float = 16.0, keep_damaged: bool = False,
+                     chunk_mb: float = 4.0, keep_damaged: bool = False,
                      verify_crc: bool = True,
                      calibration_json: bytes | str | Path | None = None) -> ImportReport:
     """Write an Azure Kinect recording into a new session file.
@@ -248,9 +248,12 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
     compression
         ``zstd``, ``lz4`` or ``none``.
     compression_level, compression_threads
-        zstd's level and threads (see :class:`acquire.store.SessionWriter`).
+        zstd's level, and how many chunks are compressed at once (see
+        :class:`acquire.store.SessionWriter`).
     chunk_mb
-        MCAP chunk size, MiB (16: enough for zstd's threads to share a chunk).
+        MCAP chunk size, MiB (4: the last chunk, compressed while the other core has
+        nothing left to do, is short; larger chunks compress no better at zstd's low levels,
+        whose window is 0.5 MiB).
     keep_damaged
         Also write frames from clusters that fail their CRC-32.
     verify_crc
