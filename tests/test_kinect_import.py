@@ -355,3 +355,26 @@ def test_raw_images_framed_directly_parse_as_the_protobuf_message(shape: tuple[i
     want.timestamp.FromNanoseconds(1_500_000_000_123)
     assert got == want
     assert np.array_equal(np.frombuffer(got.data, dtype).reshape(shape), arr)
+
+
+def test_images_handed_over_as_header_and_pixels_parse_as_the_message() -> None:
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+
+    from acquire.importers.kinect import with_data_field
+
+    pixels = (np.arange(576 * 640) % 4099).astype(np.uint16).reshape(576, 640)
+    head = RawImage(frame_id="k_depth", width=640, height=576, encoding="16UC1", step=1280)
+    head.timestamp.FromNanoseconds(1_598_887_237_800_222_000)
+    fields, view = with_data_field(head, pixels)
+    assert view.obj is pixels or np.shares_memory(np.asarray(view), pixels)  # not copied
+    got = RawImage.FromString(fields + bytes(view))
+    want = RawImage()
+    want.CopyFrom(head)
+    want.data = pixels.tobytes()
+    assert got == want
+    jpeg = b"\xff\xd8" + bytes(range(256)) * 3 + b"\xff\xd9"
+    head_c = CompressedImage(frame_id="k_color", format="jpeg")
+    fields, view = with_data_field(head_c, jpeg)
+    assert CompressedImage.FromString(fields + bytes(view)) == CompressedImage(
+        frame_id="k_color", format="jpeg", data=jpeg)
