@@ -16,7 +16,7 @@ For each recording it times, best of ``--best-of`` runs of ``--repeat`` passes e
   the default (zstd 1, two chunks compressed at once, 4 MiB chunks), 16 MiB chunks, one
   chunk at a time, zstd -1, lz4 and no compression.
 
-Each output is deleted after its pass (the page cache reuses its pages, as when a lab
+Every row starts with one untimed pass. Each output is deleted after its pass (the page cache reuses its pages, as when a lab
 machine imports recording after recording). "x real time" is the recording's length over
 the wall time of one pass; "per CPU s" over this process's CPU time, which moves less on a
 shared machine; "MB out" the session file's size. Two recordings:
@@ -118,7 +118,9 @@ def through_mcap_writer(path: Path, out: Path, chunk_mb: float,
 
 
 def best_time(fn: Callable[[], object], repeat: int, best_of: int) -> tuple[float, float]:
-    """(wall s, CPU s of this process) per pass, each the best of ``best_of`` runs."""
+    """(wall s, CPU s of this process) per pass, each the best of ``best_of`` runs, after one
+    untimed pass (the previous row's memory and the page cache settle)."""
+    fn()
     wall = cpu = float("inf")
     for _ in range(best_of):
         t0, c0 = time.perf_counter(), time.process_time()
