@@ -8,15 +8,16 @@ indexes and CRCs; ``mcap.records`` classes for every record but the Message and 
 headers, see below) as a pipeline:
 
 - the calling thread assembles a chunk: a list of its records' bytes, the messages' data
-  referenced, not copied;
-- a compression thread checks it (CRC-32) and compresses it, zstd with the caller's
-  :class:`zstandard.ZstdCompressor` (its level and threads), lz4 or none;
-- a write thread writes the Chunk record, its MessageIndex records and keeps its ChunkIndex
+  referenced (small records and data copied together);
+- ``compression_threads`` threads take closed chunks side by side, each joining one (a
+  single copy), checking it (CRC-32) and compressing it in one call (zstd with
+  ``zstd_params`` on one zstd thread, lz4 or none);
+- a write thread writes each Chunk record, its MessageIndex records and keeps its ChunkIndex
   for the summary, in the order the chunks were closed.
 
 zstd, the CRC and file writes release the GIL, so on two cores compression and writing run
-beside the next chunk's assembly. At most ``queue_chunks`` chunks wait at each stage (the
-caller blocks then), so memory stays bounded at a few chunk sizes.
+beside the next chunks' assembly. At most ``queue_chunks`` closed chunks are on their way
+(the caller blocks then), so memory stays bounded at a few chunk sizes.
 
 Records outside the chunks (metadata, attachments) follow the chunks closed before them, the
 open chunk staying open, as with ``mcap.writer.Writer``: given the same calls and no

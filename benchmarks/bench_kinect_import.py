@@ -16,10 +16,11 @@ For each recording it times, best of ``--best-of`` runs of ``--repeat`` passes e
   the default (zstd 1, two chunks compressed at once, 4 MiB chunks), 16 MiB chunks, one
   chunk at a time, zstd -1, lz4 and no compression.
 
-Every row starts with one untimed pass. Each output is deleted after its pass (the page cache reuses its pages, as when a lab
-machine imports recording after recording). "x real time" is the recording's length over
-the wall time of one pass; "per CPU s" over this process's CPU time, which moves less on a
-shared machine; "MB out" the session file's size. Two recordings:
+Every row starts with one untimed pass. Each output is deleted after its pass (the page
+cache reuses its pages, as when a lab machine imports recording after recording). "x real
+time" is the recording's length over the wall time of one pass; "per CPU s" over this
+process's CPU time, which moves less on a shared machine; "MB out" the session file's size.
+Two recordings:
 
 - the fixture (``shared/fixtures/azure-kinect/recording.mkv``): 0.464 s with one capture and
   one IMU sample, so fixed costs (opening, calibration, metadata) dominate;
