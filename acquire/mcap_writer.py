@@ -21,10 +21,10 @@ beside the next chunks' assembly. At most ``queue_chunks`` closed chunks are on 
 
 Records outside the chunks (metadata, attachments) follow the chunks closed before them, the
 open chunk staying open, as with ``mcap.writer.Writer``: given the same calls and no
-compression, the two write the same bytes. :meth:`flush` and :meth:`finish` wait until both
-threads have written everything before them: when :meth:`flush` returns, every record so far
-is with the operating system. An error of either thread (a full disk) is raised by the next
-call.
+compression, the two write the same bytes. :meth:`flush` and :meth:`finish` wait until the
+compression and write threads have handled everything before them: when :meth:`flush`
+returns, every record so far is with the operating system. An error of any of these threads
+(a full disk) is raised by the next call.
 
 The Message record's header (31 bytes a message; an IMU chunk has thousands) and the Chunk
 record's header (so that the compressed bytes go to the file as zstd returns them instead
