@@ -20,10 +20,13 @@ import os
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, TypeAlias, TypeVar
+from typing import TYPE_CHECKING, Any, TypeAlias, TypeVar
 
 from acquire import __version__
 from devices.sessionfile import MD_TOUCHRIG, TIME_BASE_REAL, TIME_BASE_VIRTUAL
+
+if TYPE_CHECKING:  # the CLI imports acquire.config only when a command needs it
+    from acquire.config import LoadedRig
 
 _T = TypeVar("_T")
 log = logging.getLogger("touchrig")
@@ -233,20 +236,28 @@ class TerminalOperator:
         return read_operator_line()
 
 
-def record(rig_path: str | Path, *, out: str | None, duration_s: float | None, auto: bool,
-           status_stream: Any = None) -> tuple[int, Path | None]:
-    """Record a rig; returns (exit code, session path)."""
+def _load_rig_or_say(rig_path: str | Path) -> LoadedRig | None:
+    """The loaded rig, or None after its problems are printed (nothing is started)."""
     from acquire.config import RigError, load_rig
-    from acquire.faults import StopSignals
-    from acquire.live import StatusDisplay
-    from acquire.session import Session, SessionError
 
     try:
-        rig = load_rig(rig_path)
+        return load_rig(rig_path)
     except RigError as err:
         for issue in err.issues:
             print(str(issue), file=sys.stderr)
         _err(f"{rig_path} is invalid; nothing was started (run `touchrig check {rig_path}`)")
+        return None
+
+
+def record(rig_path: str | Path, *, out: str | None, duration_s: float | None, auto: bool,
+           status_stream: Any = None) -> tuple[int, Path | None]:
+    """Record a rig; returns (exit code, session path)."""
+    from acquire.faults import StopSignals
+    from acquire.live import StatusDisplay
+    from acquire.session import Session, SessionError
+
+    rig = _load_rig_or_say(rig_path)
+    if rig is None:
         return 2, None
     display = StatusDisplay(status_stream, interval_s=rig.config.session.status_interval_s)
     operator = TerminalOperator(display)
@@ -290,16 +301,11 @@ def _report(session: Any, result: Any) -> tuple[int, Path | None]:
 def simulate(rig_path: str | Path, *, out: str | None, duration_s: float | None,
              seed: int | None = None, start: str | None = None) -> tuple[int, Path | None]:
     """Record a simulated rig on virtual time; returns (exit code, session path)."""
-    from acquire.config import RigError, load_rig
     from acquire.session import SessionError
     from acquire.simulation import simulate as run_simulation
 
-    try:
-        rig = load_rig(rig_path)
-    except RigError as err:
-        for issue in err.issues:
-            print(str(issue), file=sys.stderr)
-        _err(f"{rig_path} is invalid; nothing was started (run `touchrig check {rig_path}`)")
+    rig = _load_rig_or_say(rig_path)
+    if rig is None:
         return 2, None
     start_utc = None
     if start is not None:

@@ -138,10 +138,11 @@ def contact(session: Path) -> tuple[float, float, int] | None:
     camera."""
     import json
 
-    from processing.session import open_session
+    from processing.contact.session import ContactSession, SessionError
 
-    s = open_session(session)
-    if not any(s.schema_name(t) == "foxglove.RawImage" and "depth" in t for t in s.topics):
+    try:  # the contact stage's own discovery of a colour + depth camera and its calibration
+        ContactSession(session).close()
+    except SessionError:
         return None
     out = session.with_name(session.name[:-5] + ".contact.mcap")
     out.unlink(missing_ok=True)

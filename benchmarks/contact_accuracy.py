@@ -42,12 +42,17 @@ CONFIGS = {"joints": ("joints", 0.0), "joints2": ("joints", 2.0), "marker": ("ma
 
 
 def camera_latency_s(path: Path) -> float:
-    """The camera's constant latency that the emulator declares (``/truth/clock``), s."""
-    from processing.sync import sync_session
+    """The camera's constant latency that the emulator declares (its first registered
+    ``/truth/clock/<device>`` message), s; 0 when the session has none."""
+    from devices.sessionfile import truth_clock_topic
 
-    for st in sync_session(open_session(path)).streams:
-        if st.topic.endswith("/depth") and st.latency_ms is not None:
-            return float(st.latency_ms) / 1000.0
+    s = open_session(path)
+    topic = truth_clock_topic(ContactSession(path).device)
+    if topic not in s.topics:
+        return 0.0
+    for _, msg in s.messages(topic):
+        if msg.get("registered", True):
+            return float(msg.get("latency_ms", 0.0)) / 1000.0
     return 0.0
 
 

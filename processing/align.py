@@ -168,14 +168,20 @@ def xcorr_lag(x: np.ndarray, y: np.ndarray, lags: np.ndarray) -> tuple[float, fl
         return 0.0, 0.0
     c = full[pos] / np.maximum(overlap[pos], 1.0)
     i = int(np.argmax(c))
-    frac = 0.0
-    if 0 < i < len(c) - 1:
-        y0, y1, y2 = c[i - 1], c[i], c[i + 1]
-        den = y0 - 2 * y1 + y2
-        if den < 0:
-            frac = float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5))
     best = int(lags[ok][i])
-    return float(best + frac), pearson_at(x, y, best)
+    return float(best + _vertex(c, i)), pearson_at(x, y, best)
+
+
+def _vertex(c: np.ndarray, i: int) -> float:
+    """Where, within half a step of ``i``, the parabola through ``c[i - 1:i + 2]`` peaks
+    (0 at either end, or when a neighbour is missing or the three do not bend down)."""
+    if not 0 < i < len(c) - 1:
+        return 0.0
+    y0, y1, y2 = c[i - 1], c[i], c[i + 1]
+    den = y0 - 2 * y1 + y2
+    if not (np.isfinite(y0) and np.isfinite(y2)) or den >= 0:
+        return 0.0
+    return float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5))
 
 
 @dataclass(frozen=True)
@@ -293,11 +299,6 @@ def lag_at_times(t_a_s: np.ndarray, a: np.ndarray, t_b_s: np.ndarray, b: np.ndar
         raise ValueError("lag_at_times: no lag within the range has enough overlapping, "
                          "varying samples")
     k = int(np.nanargmax(r))
-    frac = 0.0
-    if 0 < k < lags.size - 1 and np.isfinite(r[k - 1]) and np.isfinite(r[k + 1]):
-        den = r[k - 1] - 2 * r[k] + r[k + 1]
-        if den < 0:
-            frac = 0.5 * (r[k - 1] - r[k + 1]) / den
-    lag_s = float(lags[k] + frac * step_s)
+    lag_s = float(lags[k] + _vertex(r, k) * step_s)
     return Lag(lag_s, lag_s / float(np.median(np.diff(tb))) if tb.size > 1 else 0.0,
                float(r[k]))

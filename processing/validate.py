@@ -628,8 +628,12 @@ def _floats(stream: Any, name: str, n: int) -> FloatArray:
         if v.dtype == object else v.astype(float)
 
 
+#: The EM tracker's velocity derivative: Savitzky-Golay window (s) and order.
+EM_SMOOTH_S, EM_ORDER = 0.15, 4
+
+
 def em_velocity(t_ns: NDArray[np.int64], position_arm_mm: FloatArray, *,
-                smooth_s: float = 0.15, order: int = 4) -> dict[str, FloatArray]:
+                smooth_s: float = EM_SMOOTH_S, order: int = EM_ORDER) -> dict[str, FloatArray]:
     """Velocity attributes (mm/s) from EM positions in the arm frame (mm), per sample.
 
     The derivative is a Savitzky-Golay filter of ``order`` over ``smooth_s``: differencing the
@@ -685,7 +689,7 @@ def _em(session: Any, dev: str, options: Mapping[str, Any]) -> Measurement | Non
     p_arm = rot.apply(p) + trans
     ok = np.all(np.isfinite(p_arm), axis=1)
     t = np.asarray(s.t_ns, dtype=np.int64)[ok]
-    vals = em_velocity(t, p_arm[ok], smooth_s=float(options.get("smooth_s", 0.15)))
+    vals = em_velocity(t, p_arm[ok], smooth_s=float(options.get("smooth_s", EM_SMOOTH_S)))
     return Measurement(dev, "em", t, vals, rate_hz=_rate(t), notes=notes)
 
 
@@ -699,9 +703,7 @@ def _truth(session: Any, dev: str, options: Mapping[str, Any]) -> Measurement | 
     n = len(s.t_ns)
     t = np.asarray(s.t_ns, dtype=np.int64)
     depth_field = "depth_mean_mm" if options.get("truth_depth") == "mean" else "depth_max_mm"
-    vals = {"area_mm2": _floats(s, "area_mm2", n), "depth_mm": _floats(s, depth_field, n)}
-    for a, _ in ATTRIBUTES["velocity"]:
-        vals[a] = np.abs(_floats(s, a, n))
+    vals = _contact_values(s, n, depth_field)
     contact = np.nan_to_num(_floats(s, "contact", n)) > 0.5
     onsets = None
     tt = device_topic(dev, "touch")
@@ -749,6 +751,15 @@ CONTACT_ATTRIBUTES_TOPIC = "/contact/attributes"
 CONTACT_TOUCHES_TOPIC = "/contact/touches"
 
 
+def _contact_values(s: Any, n: int, depth_field: str) -> dict[str, FloatArray]:
+    """Area, depth (from ``depth_field``) and the velocities as absolute values, of a stream
+    of contact attributes (the camera's or the truth's: the same field names)."""
+    vals = {"area_mm2": _floats(s, "area_mm2", n), "depth_mm": _floats(s, depth_field, n)}
+    for a, _ in ATTRIBUTES["velocity"]:
+        vals[a] = np.abs(_floats(s, a, n))
+    return vals
+
+
 def camera_measurement(contact: Any, dev: str) -> Measurement | None:
     """The camera's contact attributes from a ``touchrig contact`` file (an opened session);
     frames whose ``status`` is not ``ok`` are NaN."""
@@ -759,9 +770,7 @@ def camera_measurement(contact: Any, dev: str) -> Measurement | None:
     t = np.asarray(s.t_ns, dtype=np.int64)
     status = _get(s, "status")
     ok = np.ones(n, bool) if status is None else np.array([x == "ok" for x in status])
-    vals = {"area_mm2": _floats(s, "area_mm2", n), "depth_mm": _floats(s, "depth_mm", n)}
-    for a, _ in ATTRIBUTES["velocity"]:
-        vals[a] = np.abs(_floats(s, a, n))
+    vals = _contact_values(s, n, "depth_mm")
     for v in vals.values():
         v[~ok] = np.nan
     contact_flag = (np.nan_to_num(_floats(s, "contact", n)) > 0.5) & ok

@@ -136,8 +136,10 @@ def run_contact(session_path: str | Path, *, method: str = DEFAULT_METHOD,
         raise SessionError(f"{dst}: the output would overwrite the session; give another --out")
     sess = ContactSession(src)
     try:
-        return _run(sess, dst, (method, velocity), hand, joint_noise_mm, template_topic, seed,
-                    viz_every, progress, options, jobs)
+        opt = options or Options()
+        opt.method, opt.velocity = method, velocity
+        return _run(sess, dst, hand, joint_noise_mm, template_topic, seed, viz_every,
+                    progress, opt, jobs)
     finally:
         sess.close()
 
@@ -200,22 +202,17 @@ def _views(sess: ContactSession, backend: HandBackend, track: JointTrack | None,
                 yield fr, view(fr, found.get(fr.time_ns))
 
 
-def _run(sess: ContactSession, dst: Path, how: tuple[str, str], hand: str, noise: float,
+def _run(sess: ContactSession, dst: Path, hand: str, noise: float,
          template_topic: str | None, seed: int, viz_every: int, progress: bool,
-         options: Options | None, jobs: int = 1) -> dict[str, Any]:
+         opt: Options, jobs: int = 1) -> dict[str, Any]:
     from processing.contact.writer import ContactWriter
 
-    method, velocity = how
-    if velocity not in VELOCITIES:
-        raise SessionError(f"velocity {velocity!r}: choose {' or '.join(VELOCITIES)}")
 
     if template_topic is None and sess.topic_exists("/truth/hand"):
         template_topic = "/truth/hand"
     backend = parse_backend(hand, sess.calibration, noise_mm=noise, seed=seed,
                             template_topic=template_topic)
     track = _joint_track(sess, backend)
-    opt = options or Options()
-    opt.method = method
     opt.track_arm_marker = backend.needs_rgb
     proc = ContactProcessor(sess.calibration, backend, opt)
     reduce = 2 if backend.needs_rgb else 1
@@ -237,10 +234,9 @@ def _run(sess: ContactSession, dst: Path, how: tuple[str, str], hand: str, noise
     t_proc = time.perf_counter() - t0
     if not results:
         raise SessionError(f"{sess.path}: the camera stream has no frames")
-    rows, tch = _rows(results, sess.rate_hz, velocity)
+    rows, tch = _rows(results, sess.rate_hz, opt.velocity)
     meta = {k: json.dumps(v) if not isinstance(v, str) else v
             for k, v in proc.describe().items()}
-    meta["velocity"] = velocity
     meta["source"] = str(sess.path)
     meta["camera"] = sess.depth_channel.topic
     cam_frame = sess.depth_channel.metadata.get("frame_id", "") or f"{sess.device}/depth"
@@ -250,8 +246,8 @@ def _run(sess: ContactSession, dst: Path, how: tuple[str, str], hand: str, noise
     finally:
         w.close()
     counts = Counter(r.status for r in results)
-    return {"session": str(sess.path), "out": str(dst), "method": method,
-            "velocity": velocity, "hand": hand,
+    return {"session": str(sess.path), "out": str(dst), "method": opt.method,
+            "velocity": opt.velocity, "hand": hand,
             "frames": len(results), "statuses": {s: counts.get(s, 0) for s in STATUSES},
             "contact_frames": int(sum(1 for r in results if r.contact)),
             "touches": [{"start_s": x.start_s, "stop_s": x.stop_s, "n_frames": x.n_frames,

@@ -249,17 +249,23 @@ def paper_velocity(mcp_mm: np.ndarray, t_s: np.ndarray, vertical: Sequence[float
     PaperVelocity
         ``v_abs`` (eq. 4), ``v_vt`` (eq. 5), ``v_lg`` (eq. 7), ``v_lt`` (eq. 9), (N,) each.
     """
+    p, t = _track(mcp_mm, t_s)
+    vel = np.full_like(p, np.nan)
+    if len(p) > 1:
+        vel[1:] = np.diff(p, axis=0) / np.diff(t)[:, None]
+    return _on_axes(vel, vertical, camera_y)
+
+
+def _track(mcp_mm: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) positions and (N,) times as float64, checked: as many of each, times
+    increasing."""
     p = np.asarray(mcp_mm, dtype=np.float64).reshape(-1, 3)
     t = np.asarray(t_s, dtype=np.float64).reshape(-1)
     if len(t) != len(p):
         raise ValueError(f"{len(p)} MCP positions but {len(t)} times")
-    vel = np.full_like(p, np.nan)
-    if len(p) > 1:
-        dt = np.diff(t)
-        if np.any(dt <= 0):
-            raise ValueError("frame times must increase")
-        vel[1:] = np.diff(p, axis=0) / dt[:, None]
-    return _on_axes(vel, vertical, camera_y)
+    if len(t) > 1 and np.any(np.diff(t) <= 0):
+        raise ValueError("frame times must increase")
+    return p, t
 
 
 def _on_axes(vel: np.ndarray, vertical: Sequence[float] | np.ndarray,
@@ -327,15 +333,10 @@ def smoothed_velocity(mcp_mm: np.ndarray, t_s: np.ndarray,
     """
     from scipy.signal import savgol_filter
 
-    p = np.asarray(mcp_mm, dtype=np.float64).reshape(-1, 3)
-    t = np.asarray(t_s, dtype=np.float64).reshape(-1)
-    if len(t) != len(p):
-        raise ValueError(f"{len(p)} MCP positions but {len(t)} times")
     if window < 3 or window % 2 == 0 or not 1 <= order < window:
         raise ValueError(f"Savitzky-Golay window {window} and order {order}: the window must "
                          "be odd and at least 3 frames, the order from 1 to window - 1")
-    if len(t) > 1 and np.any(np.diff(t) <= 0):
-        raise ValueError("frame times must increase")
+    p, t = _track(mcp_mm, t_s)
     vel = np.full_like(p, np.nan)
     for a, b in _runs(np.all(np.isfinite(p), axis=1), t):
         n = b - a

@@ -63,6 +63,7 @@ class Options:
     """Settings of the pipeline (mm, s, degrees)."""
 
     method: str = "sdf"
+    velocity: str = "savgol"  # or "paper" (eq. 4); used on the whole track, after the frames
     roi: cloud.Roi = field(default_factory=cloud.Roi)
     voxel_mm: float = 2.5
     pixel_stride: int = 1
@@ -141,6 +142,8 @@ class ContactProcessor:
         self.opt = options or Options()
         if self.opt.method not in {"paper", "sdf"}:
             raise ValueError(f"method {self.opt.method!r}: choose paper or sdf")
+        if self.opt.velocity not in {"savgol", "paper"}:
+            raise ValueError(f"velocity {self.opt.velocity!r}: choose savgol or paper")
         self.forearm: cloud.Forearm | None = None
         self.arm: ArmCloud | None = None
         self.arm_marker_ref: np.ndarray | None = None
@@ -340,7 +343,8 @@ class ContactProcessor:
     def describe(self) -> dict[str, Any]:
         """Settings and counters for the output's metadata."""
         o = self.opt
-        return {"method": o.method, "hand": self.backend.name, "voxel_mm": o.voxel_mm,
+        return {"method": o.method, "velocity": o.velocity, "hand": self.backend.name,
+                "voxel_mm": o.voxel_mm,
                 "plane_mm": o.plane_mm, "angle_deg": o.angle_deg,
                 "mesh_step_mm": o.mesh_step_mm, "reach_mm": o.reach_mm,
                 "shape_interval_s": o.shape_interval_s, "occluded_mm": o.occluded_mm,

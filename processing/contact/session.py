@@ -264,8 +264,9 @@ class ContactSession:
         return JointTrack(t * 1e-9, j)
 
     def close(self) -> None:
-        """Let go of the session's cached chunks (the file is opened per read)."""
-        self._s = None  # type: ignore[assignment]
+        """Let go of the session and its cached chunks (the file is opened per read); the
+        object is not used after."""
+        del self._s
 
 
 #: Colour and depth of one capture are paired when their timestamps are this close, ns.
