@@ -12,9 +12,6 @@
 from __future__ import annotations
 
 import argparse
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -57,32 +54,15 @@ def ild1402(seconds: float, tap: bool) -> tuple[float, float, int]:
 
 def tactarray_sender(seconds: float) -> tuple[float, float, int]:
     """(sender process CPU %, this process's CPU %, frames read)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "devices.tactarray.emulator", "--port",
-                             str(port), "--duration", str(seconds + 20), "--seed", "2"],
-                            cwd=REPO, stderr=subprocess.DEVNULL)
-    try:
-        dev = get_plugin("tactarray")("mat", f"tcp://127.0.0.1:{port}", {})
-        deadline = time.monotonic() + 15
-        while True:
-            try:
-                dev.open()
-                break
-            except Exception:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.1)
-        sender, me = psutil.Process(proc.pid), psutil.Process()
-        with dev:
-            dev.start()
-            s0, m0, t0 = sender.cpu_times(), me.cpu_times(), time.monotonic()
-            n = _read(dev, seconds)
-            s1, m1, wall = sender.cpu_times(), me.cpu_times(), time.monotonic() - t0
-    finally:
-        proc.terminate()
-        proc.wait(10)
+    from tests.tactarray_sender import reference_sender
+
+    with reference_sender(seconds + 20) as sender, sender.device as dev:
+        me = psutil.Process()
+        proc = psutil.Process(sender.proc.pid)
+        dev.start()
+        s0, m0, t0 = proc.cpu_times(), me.cpu_times(), time.monotonic()
+        n = _read(dev, seconds)
+        s1, m1, wall = proc.cpu_times(), me.cpu_times(), time.monotonic() - t0
     return (100 * (s1.user + s1.system - s0.user - s0.system) / wall,
             100 * (m1.user + m1.system - m0.user - m0.system) / wall, n)
 

@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import re
 import socket
-import subprocess
-import sys
 import threading
 import time
 from collections import Counter
@@ -33,6 +31,7 @@ from devices.tactarray.emulator import MatModel, TactArrayEmulator, TactArrayOpt
 from devices.tactarray.geometry import MatPlacement, mat_geometry, summarise
 from tests.conftest import REPO
 from tests.device_contract import DeviceContract, read_for
+from tests.tactarray_sender import reference_sender
 
 DATA = Path(__file__).parent / "data" / "tactarray"
 
@@ -253,29 +252,10 @@ def test_udp_url_options_are_checked() -> None:
 
 def test_reference_sender_command_line_feeds_the_driver(tmp_path: Path) -> None:
     """The sender's CPU is measured by ``benchmarks/bench_emulator_cpu.py``."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "devices.tactarray.emulator", "--port",
-                             str(port), "--duration", "20", "--seed", "2"], cwd=REPO,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        dev = TactArray("mat", f"tcp://127.0.0.1:{port}")
-        deadline = time.monotonic() + 15
-        while True:
-            try:
-                dev.open()
-                break
-            except Exception:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.1)
-        with dev:
-            dev.start()
-            samples = read_for(dev, 2.0)
-    finally:
-        proc.terminate()
-        _, err = proc.communicate(timeout=10)
+    with reference_sender(20, capture_stderr=True) as sender, sender.device as dev:
+        dev.start()
+        samples = read_for(dev, 2.0)
+    err = sender.stderr
     summaries = [s for s in samples if s.stream == "summary"]
     assert len(summaries) >= 45
     assert "bridge listening on tcp://127.0.0.1" in err
