@@ -132,6 +132,7 @@ class _OpenChunk:
     start_ns: int = 0
     end_ns: int = 0
     index: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
+    compression: str = ""  # the name written in its Chunk record
 
 
 @dataclass
@@ -147,7 +148,7 @@ class _PackedChunk:
     """A compressed chunk on its way to the file."""
 
     head: bytes
-    data: bytes
+    data: list[Buffer]  # the Chunk record's records, compressed or as they are, in parts
     chunk: _OpenChunk
 
 
@@ -241,6 +242,13 @@ class ChunkedMcapWriter:
         Chunks compressed at once, each by a thread of its own (at least 1).
     queue_chunks
         Closed chunks that may be on their way to the file before the caller blocks.
+
+    Channels registered with ``compress=False`` (messages that are compressed already, such
+    as JPEG images) have chunks of their own, written without compression: zstd's level 1
+    only copies a JPEG, at a cost of about 1 ms per MB. Their chunks overlap the others in
+    time, which MCAP allows (readers order messages by their indexes); each holds the
+    Schema and Channel records its messages need, so a reader that goes through the file
+    from its start meets them first. With ``compression="none"`` there is one kind of chunk.
     """
 
     def __init__(self, stream: IO[bytes], *, chunk_size_bytes: int, compression: str,
@@ -256,7 +264,9 @@ class ChunkedMcapWriter:
         self._compression, self._compress = _compressor(compression, zstd_params)
         self._threads = max(1, compression_threads)
         self._pool: ThreadPoolExecutor | None = None
-        self._chunk = _OpenChunk()
+        # the open chunk of compressed channels, and of those written as they are
+        self._open = [_OpenChunk(compression=self._compression), _OpenChunk()]
+        self._stored: set[int] = set()  # channels of the second
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
         self._chunk_indexes: list[ChunkIndex] = []
@@ -285,14 +295,25 @@ class ChunkedMcapWriter:
         return schema.id
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int,
-                         metadata: dict[str, str]) -> int:
-        """Add a Channel record (in the next chunk and the summary); return its id."""
+                         metadata: dict[str, str], *, compress: bool = True) -> int:
+        """Add a Channel record (in the next chunk and the summary); return its id.
+
+        ``compress=False``: the channel's messages go into chunks written without
+        compression (see the class), which also get the Channel record and its Schema's.
+        """
         channel = Channel(id=len(self._channels) + 1, topic=topic,
                           message_encoding=message_encoding, metadata=metadata,
                           schema_id=schema_id)
         self._channels[channel.id] = channel
         self._stats.channel_count += 1
-        self._add_to_chunk(_record(channel))
+        if not compress and self._compression:
+            self._stored.add(channel.id)
+            schema = self._schemas.get(schema_id)
+            if schema is not None:  # repeated where the messages are: MCAP allows it
+                self._add_to_chunk(_record(schema), stored=True)
+            self._add_to_chunk(_record(channel), stored=True)
+        else:
+            self._add_to_chunk(_record(channel))
         return channel.id
 
     def add_message(self, channel_id: int, log_time: int, data: Buffer | tuple[Buffer, ...],
@@ -304,7 +325,7 @@ class ChunkedMcapWriter:
         not change until the chunk is written (the next :meth:`flush` at the latest). Times
         in ns, ``sequence`` a u32.
         """
-        c = self._chunk
+        c = self._open[1] if channel_id in self._stored else self._open[0]
         index = c.index.get(channel_id)
         if index is None:
             index = c.index[channel_id] = []
@@ -331,7 +352,7 @@ class ChunkedMcapWriter:
         counts = self._stats.channel_message_counts
         counts[channel_id] = counts.get(channel_id, 0) + 1
         if c.size > self._chunk_size:
-            self._close_chunk()
+            self._close_chunk(c is self._open[1])
         return n
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
@@ -356,8 +377,9 @@ class ChunkedMcapWriter:
         self._stats.attachment_count += 1
 
     def flush(self) -> None:
-        """Close the open chunk (unless it has no message), write everything, flush."""
-        self._close_chunk()
+        """Close the open chunks (unless they have no message), write everything, flush."""
+        self._close_chunk(False)
+        self._close_chunk(True)
         self._drain()
         self._stream.flush()
 
@@ -421,19 +443,20 @@ class ChunkedMcapWriter:
         s.message_end_time = max((i.message_end_time for i in self._chunk_indexes), default=0)
         return s
 
-    def _add_to_chunk(self, rec: bytes) -> None:
-        c = self._chunk
+    def _add_to_chunk(self, rec: bytes, *, stored: bool = False) -> None:
+        c = self._open[stored]
         c.small += rec
         c.size += len(rec)
 
-    def _close_chunk(self) -> None:
-        """Hand the open chunk on to be compressed (kept open while it has no message)."""
+    def _close_chunk(self, stored: bool) -> None:
+        """Hand an open chunk on to be compressed (kept open while it has no message)."""
         if self._error is not None:
             raise self._error
-        if not self._chunk.messages:
+        chunk = self._open[stored]
+        if not chunk.messages:
             return
         self._stats.chunk_count += 1
-        chunk, self._chunk = self._chunk, _OpenChunk()
+        self._open[stored] = _OpenChunk(compression=chunk.compression)
         if chunk.small:
             chunk.parts.append(chunk.small)
         if self._pool is None:
@@ -459,7 +482,17 @@ class ChunkedMcapWriter:
         """A compression thread: one chunk's records joined (one copy), checked (CRC-32) and
         compressed, in three calls: zstd and the CRC release the GIL, and a thread that
         takes it back once a part waits behind the caller's Python (up to 5 ms each time),
-        so a chunk is not compressed part by part."""
+        so a chunk is not compressed part by part. A chunk stored as it is keeps its parts
+        (the write thread writes them one by one: no copy)."""
+        if not c.compression:
+            crc = 0
+            for part in c.parts:
+                crc = crc32(part, crc)
+            parts, c.parts = c.parts, []
+            head = chunk_head("", message_start_time=c.start_ns, message_end_time=c.end_ns,
+                              uncompressed_size=c.size, uncompressed_crc=crc,
+                              data_length=c.size)
+            return _PackedChunk(head, parts, c)
         records = b"".join(c.parts)
         c.parts = []  # the messages' memory goes back before the file write
         crc = crc32(records)
@@ -468,7 +501,7 @@ class ChunkedMcapWriter:
         head = chunk_head(self._compression, message_start_time=c.start_ns,
                           message_end_time=c.end_ns, uncompressed_size=c.size,
                           uncompressed_crc=crc, data_length=len(data))
-        return _PackedChunk(head, data, c)
+        return _PackedChunk(head, [data], c)
 
     def _write_item(self, item: Future[_PackedChunk] | _Record) -> None:
         """The write thread: one Chunk record (once compressed), its MessageIndex records,
@@ -481,7 +514,8 @@ class ChunkedMcapWriter:
         p = item.result()
         c = p.chunk
         self._write(p.head)
-        self._write(p.data)
+        for part in p.data:
+            self._write(part)
         chunk_length = self._offset - start
         rb = RecordBuilder()
         offsets = {}
@@ -494,5 +528,5 @@ class ChunkedMcapWriter:
             chunk_start_offset=start, chunk_length=chunk_length,
             message_index_offsets=offsets,
             message_index_length=self._offset - start - chunk_length,
-            compression=self._compression, compressed_size=len(p.data),
+            compression=c.compression, compressed_size=sum(map(len, p.data)),
             uncompressed_size=c.size))

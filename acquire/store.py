@@ -11,7 +11,8 @@ Conventions (the names are :mod:`devices.sessionfile`'s; see the README's MCAP l
 - every channel has a real schema (Foxglove protobuf or JSON Schema) and metadata with the
   device, plugin, nominal rate, units and frame;
 - zstd chunks, closed and flushed at least every ``flush_interval_s`` so that a killed
-  process loses at most that much.
+  process loses at most that much; channels of already compressed messages
+  (:data:`PRECOMPRESSED_SCHEMAS`) in uncompressed chunks of their own.
 
 :class:`SessionWriter` registers a topic's schema and channel on first use, refuses a change
 of type on a topic, never closes a stream it did not open, and finishes idempotently.
@@ -56,10 +57,14 @@ from devices.sessionfile import (
 log = logging.getLogger(__name__)
 _monotonic_ns = time.monotonic_ns
 
-__all__ = ["PROFILE", "SessionWriter", "StoreError"]
+__all__ = ["PRECOMPRESSED_SCHEMAS", "PROFILE", "SessionWriter", "StoreError"]
 
 #: MCAP profile written in the header.
 PROFILE = ""  # Foxglove's readers expect the empty profile for protobuf/json channels
+
+#: Schemas whose messages are compressed already (JPEG, PNG, WebP; video): their channels'
+#: chunks are written without compression, which would only copy them at some cost.
+PRECOMPRESSED_SCHEMAS = frozenset({"foxglove.CompressedImage", "foxglove.CompressedVideo"})
 
 def _records(path: Path) -> Iterator[Any]:
     """Every whole record of an MCAP file, stopping quietly at a broken tail."""
@@ -188,7 +193,8 @@ class SessionWriter:
             self._schemas[key] = schema_id
         channel_id: int = self._guard(self._writer.register_channel, topic,
                                       schema.message_encoding, schema_id,
-                                      dict(metadata or {}))
+                                      dict(metadata or {}),
+                                      compress=schema.name not in PRECOMPRESSED_SCHEMAS)
         self._channels[topic] = channel_id
         self._channel_schema[topic] = schema
         return channel_id
@@ -315,11 +321,11 @@ class SessionWriter:
         if time.monotonic_ns() - self._last_flush >= self._flush_interval_ns:
             self.flush()
 
-    def _guard(self, fn: Any, *args: Any) -> Any:
+    def _guard(self, fn: Any, *args: Any, **kwargs: Any) -> Any:
         if self.failed is not None:
             raise StoreError(f"the session file stopped accepting data: {self.failed}")
         try:
-            return fn(*args)
+            return fn(*args, **kwargs)
         except OSError as err:
             self._guard_failed(err)
 

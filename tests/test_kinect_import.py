@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from acquire.importers.kinect import import_recording, log_time_anchor_ns
 from devices import registry
@@ -333,9 +335,32 @@ def test_the_fast_imu_json_is_the_schemas_own_encoding(tmp_path: Path) -> None:
     t_ns = 1_598_887_237_336_277_001
     fast = imu_json(payload, t_ns)
     assert fast is not None
-    assert fast == spec.schema.encode(payload, t_ns, "k_imu")  # byte for byte
+    # the same message, every float the same double (17 digits where json has the shortest)
+    assert json.loads(fast) == json.loads(spec.schema.encode(payload, t_ns, "k_imu"))
+    assert list(json.loads(fast)) == list(json.loads(spec.schema.encode(payload, t_ns, "k_imu")))
     assert json.loads(fast)["timestamp"] == {"sec": 1_598_887_237, "nsec": 336_277_001}
     assert imu_json({**payload, "acc_mps2": [float("nan"), 0.0, 0.0]}, t_ns) is None
+
+
+_F32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(acc=st.lists(_F32, min_size=3, max_size=3), gyro=st.lists(_F32, min_size=3, max_size=3),
+       t_ns=st.integers(0, 2**63 - 1), acc_us=st.integers(0, 2**40))
+def test_the_fast_imu_json_gives_back_every_float32_exactly(
+        acc: list[float], gyro: list[float], t_ns: int, acc_us: int) -> None:
+    from acquire.importers.kinect import imu_json
+    from devices.kinect.recording import _imu_schema
+
+    payload = {"acc_time_us": acc_us, "gyro_time_us": acc_us + 100, "acc_mps2": acc,
+               "gyro_radps": gyro, "temperature_c": None}
+    fast = imu_json(payload, t_ns)
+    assert fast is not None
+    got = json.loads(fast)
+    assert got == json.loads(_imu_schema().encode(payload, t_ns, "k_imu"))
+    assert [np.float32(v) for v in got["acc_mps2"] + got["gyro_radps"]] == \
+        [np.float32(v) for v in acc + gyro]
 
 
 @pytest.mark.parametrize("shape", [(576, 640), (4, 3, 3), (1, 200)])

@@ -125,6 +125,59 @@ def test_chunks_indexes_and_crcs_read_back(tmp_path: Path, compression: str) -> 
     assert len(depth) == 80
 
 
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_compressed_images_go_into_chunks_of_their_own_without_compression(
+        tmp_path: Path, compression: str) -> None:
+    from mcap.records import Channel as McapChannel
+    from mcap.records import Schema as McapSchema
+
+    from devices.schemas import compressed_image
+
+    path = tmp_path / "s.mcap"
+    img = np.arange(64 * 48, dtype=np.uint16).reshape(48, 64)
+    jpeg = bytes(range(256)) * 40  # 10 kB that no codec shrinks much
+    written = []
+    with SessionWriter(path, chunk_size_bytes=30_000, compression=compression) as w:
+        w.add_stream("cam", "x", StreamSpec("depth", raw_image(), 30.0))
+        w.add_stream("cam", "x", StreamSpec("color", compressed_image(), 30.0))
+        for i in range(30):
+            t = 1_000 + 33 * i
+            w.write_topic("/cam/depth", img + i, log_time_ns=t, sequence=i)
+            w.write_topic("/cam/color", jpeg[i:] + jpeg[:i],
+                          log_time_ns=t + 5, sequence=i)
+            written += [("/cam/depth", t), ("/cam/color", t + 5)]
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        got = [(ch.topic, m.log_time) for _, ch, m in reader.iter_messages()]
+        summary = reader.get_summary()
+    assert got == written  # in log-time order across chunks that overlap in time
+    assert summary is not None
+    kinds: dict[str, set[str]] = {}
+    for ci in summary.chunk_indexes:
+        chunk = _record_at(path, ci.chunk_start_offset)
+        assert chunk.compression == ci.compression
+        assert len(_decompressed(chunk)) == ci.uncompressed_size
+        if ci.compression == "":
+            assert ci.compressed_size == ci.uncompressed_size
+        topics = {summary.channels[c].topic for c in ci.message_index_offsets}
+        kinds.setdefault(ci.compression, set()).update(topics)
+    assert kinds == {compression: {"/cam/depth"}, "": {"/cam/color"}}
+    # read from its start, the file gives every channel and schema before its messages
+    seen_channels, seen_schemas = set(), set()
+    with open(path, "rb") as f:
+        for rec in StreamReader(f).records:
+            if isinstance(rec, McapSchema):
+                seen_schemas.add(rec.id)
+            elif isinstance(rec, McapChannel):
+                assert rec.schema_id in seen_schemas
+                seen_channels.add(rec.id)
+            elif isinstance(rec, Message):
+                assert rec.channel_id in seen_channels
+    assert len(seen_channels) == 2
+    s = open_session(path)
+    assert len(s.stream("/cam/color")) == len(s.stream("/cam/depth")) == 30
+
+
 def _record_at(path: Path, offset: int) -> Any:
     with open(path, "rb") as f:
         f.seek(offset)

@@ -26,7 +26,9 @@ the ``kinect/import`` metadata say what was skipped and where the file broke.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
+import gc
 import json
 import logging
 import math
@@ -141,14 +143,18 @@ def _resolve_out(mkv: Path, out: Path) -> Path:
 
 
 _IMU_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"acc_time_us":%d,"gyro_time_us":%d,'
-             '"acc_mps2":[%r,%r,%r],"gyro_radps":[%r,%r,%r],"temperature_c":null}')
+             '"acc_mps2":[%.17g,%.17g,%.17g],"gyro_radps":[%.17g,%.17g,%.17g],'
+             '"temperature_c":null}')
 
 
 def imu_json(payload: dict[str, Any], log_time_ns: int) -> bytes | None:
-    """The ``touchrig.KinectImu`` JSON of one IMU payload, as the schema's encoder writes it.
+    """The ``touchrig.KinectImu`` JSON of one IMU payload: the schema's encoder's message.
 
-    Five times faster than the generic encoder, which is a third of an import's CPU at the
-    IMU's 1.6 kHz. None when a value is not finite (the generic encoder is then used).
+    Parsed, it is the message the generic encoder writes, value for value: the floats have
+    17 significant digits, which give back the same double (``repr``'s shortest digits cost
+    twice as much). Seven times faster than the generic encoder, which is a third of an
+    import's CPU at the IMU's 1.6 kHz. None when a value is not finite (the generic encoder
+    is then used).
     """
     acc, gyro = payload["acc_mps2"], payload["gyro_radps"]
     values = (*acc, *gyro)
@@ -180,6 +186,19 @@ def with_data_field(msg: Any, data: Any) -> tuple[bytes, memoryview]:
     view = memoryview(data).cast("B")
     number = msg.DESCRIPTOR.fields_by_name["data"].number
     return (msg.SerializeToString() + _varint(number << 3 | 2) + _varint(view.nbytes), view)
+
+
+@contextlib.contextmanager
+def _collector_paused() -> Iterator[None]:
+    """The cyclic garbage collector off meanwhile: the messages' tuples make no cycles, yet
+    their numbers set it off every few hundred (1 % of an import's CPU)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def _encoders(specs: list[StreamSpec]) -> dict[str, Callable[[Any, int, str], Any]]:
@@ -319,12 +338,13 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
             k: json.dumps(v) for k, v in rec.calibration().summary().items()})
         ids = {s.name: w.add_stream(device, PLUGIN, s) for s in specs}
         write = w.write
-        for stream, data, log_ns, publish_ns, seq in _encoded(rec, specs, device, wanted,
-                                                              anchor_ns - start_us * 1000):
-            write(ids[stream], data, log_time_ns=log_ns, publish_time_ns=publish_ns,
-                  sequence=seq)
-            counts[stream] += 1
-            n += 1
+        with _collector_paused():
+            for stream, data, log_ns, publish_ns, seq in _encoded(
+                    rec, specs, device, wanted, anchor_ns - start_us * 1000):
+                write(ids[stream], data, log_time_ns=log_ns, publish_time_ns=publish_ns,
+                      sequence=seq)
+                counts[stream] += 1
+                n += 1
         report = rec.report
         w.add_metadata("kinect/import", {**report.as_metadata(),
                                          "keep_damaged": str(keep_damaged).lower(),
