@@ -109,11 +109,11 @@ def through_mcap_writer(path: Path, out: Path, chunk_mb: float,
                                              sid)
         offset = log_time_anchor_ns(info.creation_time_utc) - info.start_offset_us * 1000
         n = 0
-        for stream, data, log_ns, publish_ns, seq in _encoded(rec, specs, "kinect", wanted,
-                                                              offset):
-            blob = b"".join(data) if isinstance(data, tuple) else data
-            w.add_message(ids[stream], log_ns, blob, publish_ns, seq)
-            n += 1
+        for stream, datas, logs, pubs, seq in _encoded(rec, specs, "kinect", wanted, offset):
+            for i, (data, log_ns, publish_ns) in enumerate(zip(datas, logs, pubs, strict=True)):
+                blob = b"".join(data) if isinstance(data, tuple) else data
+                w.add_message(ids[stream], log_ns, blob, publish_ns, seq + i)
+                n += 1
         w.finish()  # type: ignore[no-untyped-call]
     return n
 

@@ -342,6 +342,65 @@ def test_the_fast_imu_json_is_the_schemas_own_encoding(tmp_path: Path) -> None:
     assert imu_json({**payload, "acc_mps2": [float("nan"), 0.0, 0.0]}, t_ns) is None
 
 
+def test_an_imu_runs_json_is_each_samples_own(tmp_path: Path) -> None:
+    from acquire.importers.kinect import imu_json, imu_run_json
+    from devices.kinect.frames import IMU_RECORD, ImuRun
+
+    rng = np.random.default_rng(3)
+    rec = np.zeros(40, IMU_RECORD)
+    rec["acc_timestamp_ns"] = 1_000_000_000 + 625_000 * np.arange(40) + rng.integers(0, 999, 40)
+    rec["gyro_timestamp_ns"] = rec["acc_timestamp_ns"] + 100_000
+    rec["acc_mps2"] = rng.normal(0, 5, (40, 3)).astype(np.float32)
+    rec["gyro_radps"] = rng.normal(0, 1, (40, 3)).astype(np.float32)
+    rec["gyro_radps"][7, 1] = np.nan  # not JSON: the fallback encodes it
+    run = ImuRun(rec, np.arange(40, dtype=np.int64), np.arange(40, dtype=np.int64) * 90)
+    offset = 1_598_887_236_000_000_000
+    calls = []
+
+    def fallback(payload: dict[str, object], log_ns: int) -> bytes:
+        calls.append((payload, log_ns))
+        return b"fallback"
+
+    datas, logs, pubs = imu_run_json(run, offset, fallback)
+    for i, s in enumerate(run.samples()):
+        payload = {"acc_time_us": s.acc_time_us, "gyro_time_us": s.gyro_time_us,
+                   "acc_mps2": list(s.acc_mps2), "gyro_radps": list(s.gyro_radps),
+                   "temperature_c": None}
+        assert pubs[i] == s.acc_time_us * 1000 and logs[i] == offset + pubs[i]
+        if i == 7:
+            assert datas[i] == b"fallback" and imu_json(payload, logs[i]) is None
+        else:
+            assert datas[i] == imu_json(payload, logs[i])  # byte for byte
+    assert len(calls) == 1 and calls[0][1] == logs[7]
+    assert calls[0][0]["acc_time_us"] == run.samples()[7].acc_time_us
+
+
+def test_write_many_writes_the_file_write_writes(tmp_path: Path) -> None:
+    from acquire.store import SessionWriter
+    from devices.base import StreamSpec
+    from devices.schemas import json_schema
+
+    spec = StreamSpec("v", json_schema("touchrig.T", {"v": {"type": "number"}}), 100.0)
+    datas = [b'{"v":%d}' % i for i in range(500)] + [b"x" * 20_000]  # a big one too
+    logs = [1000 + 10 * i for i in range(len(datas))]
+    pubs = [t - 3 for t in logs]
+    pubs[4] = -5  # written as 0 by both
+    for compression in ("none", "zstd"):
+        one, many = tmp_path / f"one-{compression}.mcap", tmp_path / f"many-{compression}.mcap"
+        with SessionWriter(one, chunk_size_bytes=3000, compression=compression) as w:
+            cid = w.add_stream("d", "x", spec)
+            for i, (d, t, p) in enumerate(zip(datas, logs, pubs, strict=True)):
+                w.write(cid, d, log_time_ns=t, publish_time_ns=p, sequence=2**32 - 3 + i)
+        with SessionWriter(many, chunk_size_bytes=3000, compression=compression) as w:
+            cid = w.add_stream("d", "x", spec)
+            w.write_many(cid, datas[:200], log_times_ns=logs[:200], publish_times_ns=pubs[:200],
+                         first_sequence=2**32 - 3)
+            w.write_many(cid, datas[200:], log_times_ns=logs[200:], publish_times_ns=pubs[200:],
+                         first_sequence=2**32 - 3 + 200)
+            assert w.messages_written == len(datas)
+        assert many.read_bytes() == one.read_bytes(), compression  # chunk for chunk
+
+
 _F32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 
 

@@ -14,6 +14,7 @@ import json
 import math
 import random
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -566,6 +567,61 @@ def test_the_imu_track_of_the_k4arecorder_layout(tmp_path: Path) -> None:
     assert [s.acc_time_us for s in imu[:3]] == [1_000_000, 1_000_625, 1_001_250]
     assert all(s.gyro_time_us == s.acc_time_us + 100 for s in imu)
     assert imu[0].acc_mps2 == pytest.approx((0.0, 0.0, -9.81), abs=1e-6)
+
+
+def _sample_fields(s: Any) -> tuple[Any, ...]:
+    return (s.acc_time_us, s.gyro_time_us, s.acc_mps2, s.gyro_radps, s.track_time_us,
+            s.byte_offset)
+
+
+@pytest.mark.parametrize("kinds", [None, ["imu"], ["depth", "imu"]])
+def test_imu_runs_are_the_same_samples_in_the_same_file_order(tmp_path: Path,
+                                                              kinds: list[str] | None) -> None:
+    from devices.kinect.frames import ImuRun
+
+    p = make_k4a_mkv(tmp_path / "imu.mkv", frames=5, layout="k4arecorder",
+                     calibration=json.dumps(made_up_json()).encode())
+    r = open_recording(p)
+    one = list(r.frames(kinds))
+    report_one = r.report
+    runs = list(r.frames(kinds, imu_runs=True))
+    assert r.report.counts == report_one.counts and r.report.complete
+    assert r.report.last_track_time_us == report_one.last_track_time_us
+    assert any(isinstance(f, ImuRun) and len(f) > 1 for f in runs)
+    assert not any(isinstance(f, ImuSample) for f in runs)
+    flat = [x for f in runs for x in (f.samples() if isinstance(f, ImuRun) else [f])]
+    assert len(flat) == len(one)
+    for a, b in zip(one, flat, strict=True):  # the images where they were, between runs
+        assert a.kind == b.kind and a.byte_offset == b.byte_offset
+        if isinstance(a, ImuSample):
+            assert _sample_fields(a) == _sample_fields(b) and math.isnan(b.temperature_c)
+
+
+def test_imu_runs_read_with_read_and_cut_files_keep_what_is_whole(tmp_path: Path) -> None:
+    from devices.kinect.ebml import Walker
+    from devices.kinect.frames import ImuRun
+
+    p = make_k4a_mkv(tmp_path / "imu.mkv", frames=6, layout="k4arecorder",
+                     calibration=json.dumps(made_up_json()).encode())
+    full = list(open_recording(p).imu_samples())
+    # without a mapping the reader reuses one buffer for every cluster: runs are copies
+    orig = Walker.__init__
+
+    def unmapped(self: Walker, path: Path, **kw: Any) -> None:
+        orig(self, path, **{**kw, "use_mmap": False})
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(Walker, "__init__", unmapped)
+        got = [x for f in open_recording(p).frames(["imu"], imu_runs=True)
+               if isinstance(f, ImuRun) for x in f.samples()]
+    assert [_sample_fields(s) for s in got] == [_sample_fields(s) for s in full]
+    cut = tmp_path / "cut.mkv"
+    cut.write_bytes(p.read_bytes()[: p.stat().st_size * 2 // 3])
+    r = open_recording(cut)
+    got = [x for f in r.frames(["imu"], imu_runs=True) if isinstance(f, ImuRun)
+           for x in f.samples()]
+    assert 0 < len(got) < len(full) and not r.report.complete
+    assert [_sample_fields(s) for s in got] == [_sample_fields(s) for s in full[:len(got)]]
 
 
 def test_a_file_cut_while_it_is_read_is_reported_not_a_crash(tmp_path: Path) -> None:

@@ -38,6 +38,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,7 @@ import numpy as np
 from acquire import __version__
 from acquire.store import SessionWriter
 from devices.base import StreamSpec
-from devices.kinect.frames import ReadReport
+from devices.kinect.frames import ImuRun, ReadReport
 from devices.kinect.mkv import MkvRecording
 from devices.kinect.recording import STREAMS, recording_items, stream_specs
 from devices.schemas import ProtobufSchema
@@ -54,7 +55,8 @@ from devices.sessionfile import MD_TOUCHRIG, TIME_BASE_REAL
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PLUGIN", "ImportReport", "import_recording", "log_time_anchor_ns"]
+__all__ = ["PLUGIN", "ImportReport", "import_recording", "imu_json", "imu_run_json",
+           "log_time_anchor_ns"]
 
 #: Written as the channels' ``plugin``: the plugin that publishes the same streams live.
 PLUGIN = "kinect-recording"
@@ -165,6 +167,36 @@ def imu_json(payload: dict[str, Any], log_time_ns: int) -> bytes | None:
                          *values)).encode()
 
 
+def imu_run_json(run: ImuRun, log_offset_ns: int,
+                 fallback: Callable[[dict[str, Any], int], bytes]) -> tuple[
+                     list[bytes], list[int], list[int]]:
+    """The ``touchrig.KinectImu`` JSON of every sample of a run, with their ``log_time``
+    (``log_offset_ns`` + accelerometer time) and ``publish_time`` (accelerometer time), ns.
+
+    The same bytes as :func:`imu_json` of each sample, formatted in one operation: a third
+    of the cost. A sample with a value that is not finite is encoded by ``fallback``
+    (payload, log_time ns).
+    """
+    r = run.records
+    acc_us, gyro_us = run.acc_time_us, run.gyro_time_us
+    publish = acc_us * 1000
+    log_ns = publish + log_offset_ns
+    sec, nsec = np.divmod(log_ns, 1_000_000_000)
+    acc, gyro = r["acc_mps2"].tolist(), r["gyro_radps"].tolist()
+    acc_l, gyro_l = acc_us.tolist(), gyro_us.tolist()
+    values = chain.from_iterable(
+        (s, ns, a, g, *av, *gv) for s, ns, a, g, av, gv in zip(
+            sec.tolist(), nsec.tolist(), acc_l, gyro_l, acc, gyro, strict=True))
+    datas = ("\n".join([_IMU_JSON] * len(run)) % tuple(values)).encode().split(b"\n")
+    log_l = log_ns.tolist()
+    bad = ~(np.isfinite(r["acc_mps2"]).all(axis=1) & np.isfinite(r["gyro_radps"]).all(axis=1))
+    for i in np.flatnonzero(bad).tolist():
+        datas[i] = fallback({"acc_time_us": acc_l[i], "gyro_time_us": gyro_l[i],
+                             "acc_mps2": acc[i], "gyro_radps": gyro[i],
+                             "temperature_c": None}, log_l[i])
+    return datas, log_l, publish.tolist()
+
+
 def _varint(n: int) -> bytes:
     out = bytearray()
     while True:
@@ -234,14 +266,25 @@ def _encoders(specs: list[StreamSpec]) -> dict[str, Callable[[Any, int, str], An
 
 
 def _encoded(rec: MkvRecording, specs: list[StreamSpec], device: str, streams: list[str],
-             log_offset_ns: int) -> Iterator[tuple[str, Any, int, int, int]]:
-    """(stream, message bytes or buffers, log_time ns, publish_time ns, sequence) in file
-    order; ``log_time`` is ``log_offset_ns`` + device time."""
+             log_offset_ns: int) -> Iterator[tuple[str, list[Any], list[int], list[int], int]]:
+    """(stream, messages' bytes or buffers, their log_time and publish_time in ns, the first
+    one's sequence) in file order: one message each, or a run of IMU samples;
+    ``log_time`` is ``log_offset_ns`` + device time."""
     encoders = _encoders(specs)
-    for item in recording_items(rec, device=device, streams=streams):
+    imu_schema = next((s.schema for s in specs if s.name == "imu"), None)
+
+    def fallback(payload: dict[str, Any], log_ns: int) -> bytes:
+        assert imu_schema is not None
+        return imu_schema.encode(payload, log_ns, f"{device}_imu")
+
+    for item in recording_items(rec, device=device, streams=streams, imu_runs=True):
+        if type(item.payload) is ImuRun:
+            datas, logs, pubs = imu_run_json(item.payload, log_offset_ns, fallback)
+            yield item.stream, datas, logs, pubs, item.seq
+            continue
         log_ns = log_offset_ns + item.device_time_us * 1000
-        yield (item.stream, encoders[item.stream](item.payload, log_ns, item.frame_id), log_ns,
-               item.device_time_us * 1000, item.seq)
+        yield (item.stream, [encoders[item.stream](item.payload, log_ns, item.frame_id)],
+               [log_ns], [item.device_time_us * 1000], item.seq)
 
 
 def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str = "kinect",
@@ -337,14 +380,18 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
         w.add_metadata("kinect/calibration", {
             k: json.dumps(v) for k, v in rec.calibration().summary().items()})
         ids = {s.name: w.add_stream(device, PLUGIN, s) for s in specs}
-        write = w.write
+        write, write_many = w.write, w.write_many
         with _collector_paused():
-            for stream, data, log_ns, publish_ns, seq in _encoded(
+            for stream, datas, logs, pubs, seq in _encoded(
                     rec, specs, device, wanted, anchor_ns - start_us * 1000):
-                write(ids[stream], data, log_time_ns=log_ns, publish_time_ns=publish_ns,
-                      sequence=seq)
-                counts[stream] += 1
-                n += 1
+                if len(datas) == 1:
+                    write(ids[stream], datas[0], log_time_ns=logs[0],
+                          publish_time_ns=pubs[0], sequence=seq)
+                else:
+                    write_many(ids[stream], datas, log_times_ns=logs, publish_times_ns=pubs,
+                               first_sequence=seq)
+                counts[stream] += len(datas)
+                n += len(datas)
         report = rec.report
         w.add_metadata("kinect/import", {**report.as_metadata(),
                                          "keep_damaged": str(keep_damaged).lower(),

@@ -29,6 +29,7 @@ __all__ = [
     "Damage",
     "DepthFrame",
     "Frame",
+    "ImuRun",
     "ImuSample",
     "IrFrame",
     "Kind",
@@ -368,6 +369,53 @@ class ImuSample(NamedTuple):
     def device_time_us(self) -> int:
         """The accelerometer timestamp, which the SDK sorts IMU samples by."""
         return self.acc_time_us
+
+
+@dataclass(frozen=True, slots=True)
+class ImuRun:
+    """Consecutive IMU samples of a file as arrays, in place of one :class:`ImuSample` each.
+
+    ``MkvRecording.frames(imu_runs=True)`` gives these for k4arecorder's one-sample IMU
+    blocks between two images: 1 600 samples a second are a quarter of an import's Python
+    as tuples.
+
+    Attributes
+    ----------
+    records
+        (n,) :data:`IMU_RECORD` records as recorded (timestamps in ns of device time).
+    track_time_us
+        (n,) int64 block times in the file, in microseconds.
+    byte_offset
+        (n,) int64 byte offsets of the Matroska blocks in the file.
+    """
+
+    records: np.ndarray
+    track_time_us: np.ndarray
+    byte_offset: np.ndarray
+    kind: Literal["imu"] = "imu"
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    @property
+    def acc_time_us(self) -> np.ndarray:
+        """(n,) int64 accelerometer device timestamps, us (as :class:`ImuSample` has them)."""
+        return (self.records["acc_timestamp_ns"] // 1000).astype(np.int64)
+
+    @property
+    def gyro_time_us(self) -> np.ndarray:
+        """(n,) int64 gyroscope device timestamps, us."""
+        return (self.records["gyro_timestamp_ns"] // 1000).astype(np.int64)
+
+    def samples(self) -> list[ImuSample]:
+        """The same samples as :class:`ImuSample` s (temperature NaN)."""
+        nan = float("nan")
+        r = self.records
+        return [ImuSample(a, g, tuple(acc), tuple(gyro), nan, t, pos)
+                for a, g, acc, gyro, t, pos in zip(
+                    self.acc_time_us.tolist(), self.gyro_time_us.tolist(),
+                    r["acc_mps2"].tolist(), r["gyro_radps"].tolist(),
+                    self.track_time_us.tolist(), self.byte_offset.tolist(), strict=True)]
 
 
 Frame = ColorFrame | DepthFrame | IrFrame | ImuSample

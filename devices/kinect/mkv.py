@@ -48,7 +48,7 @@ import struct
 import sys
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal, overload
 
 import numpy as np
 
@@ -62,6 +62,7 @@ from devices.kinect.frames import (
     ColorFrame,
     DepthFrame,
     Frame,
+    ImuRun,
     ImuSample,
     IrFrame,
     KinectRecordingError,
@@ -85,6 +86,14 @@ _JPEG_SOI = b"\xff\xd8"
 _JPEG_EOI = b"\xff\xd9"
 
 # -- the reader ---------------------------------------------------------------------------------
+
+
+def _imu_run(run: list[tuple[bytes, int, int]]) -> ImuRun:
+    """One-sample IMU blocks, (record, track time ns, byte offset) each, as arrays."""
+    records = np.frombuffer(b"".join([r[0] for r in run]), IMU_RECORD)
+    times = np.fromiter((r[1] for r in run), np.int64, len(run)) // 1000
+    offsets = np.fromiter((r[2] for r in run), np.int64, len(run))
+    return ImuRun(records, times, offsets)
 
 
 def _tag_int(path: Path, tags: Mapping[str, str], name: str, default: int = 0) -> int:
@@ -436,7 +445,16 @@ class MkvRecording:
 
     # -- reading -----------------------------------------------------------------------------
 
-    def frames(self, kinds: Iterable[str] | None = None) -> Iterator[Frame]:
+    @overload
+    def frames(self, kinds: Iterable[str] | None = None, *,
+               imu_runs: Literal[False] = False) -> Iterator[Frame]: ...
+
+    @overload
+    def frames(self, kinds: Iterable[str] | None = None, *,
+               imu_runs: bool) -> Iterator[Frame | ImuRun]: ...
+
+    def frames(self, kinds: Iterable[str] | None = None, *,
+               imu_runs: bool = False) -> Iterator[Frame | ImuRun]:
         """Every frame and IMU sample in file order.
 
         Each call is a new pass over the file; :attr:`report` describes the last pass (final
@@ -448,6 +466,10 @@ class MkvRecording:
         ----------
         kinds
             Only these of ``color``, ``depth``, ``ir``, ``imu`` (all when None).
+        imu_runs
+            Give the samples of one-sample IMU blocks (k4arecorder's) between two images as
+            one :class:`ImuRun` of arrays, in file order, instead of an :class:`ImuSample`
+            each (blocks of several samples still give ImuSamples).
         """
         report, by_number, imu_number = self._begin_pass(kinds)
         walker = Walker(self.path, verify_crc=self.verify_crc)
@@ -456,32 +478,43 @@ class MkvRecording:
         counts = report.counts
         last_us = -1
         new = tuple.__new__  # ImuSample without NamedTuple's argument handling
+        run: list[tuple[bytes, int, int]] = []  # (record, track time ns, byte offset)
         try:
-            for track, time_ns, pos, data, damaged in walker.blocks():
-                if track == imu_number and len(data) == _IMU_SIZE and (keep_damaged
-                                                                      or not damaged):
-                    # k4arecorder's IMU block: one sample (1 600 a second), the hot path
-                    acc_ns, ax, ay, az, gyro_ns, gx, gy, gz = _IMU_UNPACK(data)
-                    track_us = time_ns // 1000
-                    last_us = max(last_us, track_us)
-                    counts["imu"] += 1
-                    yield new(ImuSample, (acc_ns // 1000, gyro_ns // 1000, (ax, ay, az),
-                                          (gx, gy, gz), _NAN, track_us, pos, "imu"))
-                    continue
-                kind = by_number.get(track)
-                if kind is None:
-                    continue
-                if damaged and not keep_damaged:
-                    report.skipped[kind] += 1
-                    continue
-                got = self._frames_of(kind, time_ns, pos, data, report)
-                if got:
-                    last_us = max(last_us, time_ns // 1000)
-                    yield from got
-            completed = True
-        except OSError as err:
-            report.problems.append(f"reading stopped near byte {walker.pos} "
-                                   f"({type(err).__name__}: {err})")
+            try:
+                for track, time_ns, pos, data, damaged in walker.blocks():
+                    if track == imu_number and len(data) == _IMU_SIZE and (keep_damaged
+                                                                          or not damaged):
+                        # k4arecorder's IMU block: one sample (1 600 a second), the hot path
+                        counts["imu"] += 1
+                        if imu_runs:  # copied: a cluster's buffer may be reused
+                            run.append((bytes(data), time_ns, pos))
+                            continue
+                        acc_ns, ax, ay, az, gyro_ns, gx, gy, gz = _IMU_UNPACK(data)
+                        track_us = time_ns // 1000
+                        last_us = max(last_us, track_us)
+                        yield new(ImuSample, (acc_ns // 1000, gyro_ns // 1000, (ax, ay, az),
+                                              (gx, gy, gz), _NAN, track_us, pos, "imu"))
+                        continue
+                    if run:
+                        last_us = max(last_us, run[-1][1] // 1000)
+                        yield _imu_run(run)
+                        run = []
+                    kind = by_number.get(track)
+                    if kind is None:
+                        continue
+                    if damaged and not keep_damaged:
+                        report.skipped[kind] += 1
+                        continue
+                    got = self._frames_of(kind, time_ns, pos, data, report)
+                    if got:
+                        last_us = max(last_us, time_ns // 1000)
+                        yield from got
+            except OSError as err:
+                report.problems.append(f"reading stopped near byte {walker.pos} "
+                                       f"({type(err).__name__}: {err})")
+            if run:  # the samples after the last image (or before reading stopped)
+                last_us = max(last_us, run[-1][1] // 1000)
+                yield _imu_run(run)
             completed = True
         finally:
             if last_us >= 0:

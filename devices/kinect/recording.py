@@ -43,6 +43,7 @@ from devices.kinect import mkv
 from devices.kinect.frames import (
     ColorFrame,
     DepthFrame,
+    ImuRun,
     ImuSample,
     IrFrame,
     KinectRecordingError,
@@ -215,10 +216,13 @@ def _imu_payload(s: ImuSample) -> dict[str, Any]:
 
 
 def recording_items(rec: mkv.MkvRecording, *, device: str, streams: Iterable[str] = STREAMS,
-                    imu_seq_start: int = 0) -> Iterator[Item]:
+                    imu_seq_start: int = 0, imu_runs: bool = False) -> Iterator[Item]:
     """The messages of one pass over a recording, in file order.
 
-    The calibration (one message per camera) comes first, at the recording's start.
+    The calibration (one message per camera) comes first, at the recording's start. With
+    ``imu_runs``, an ``imu`` item may stand for several samples: its payload is then a
+    :class:`devices.kinect.frames.ImuRun`, its ``seq`` and times the first sample's (the
+    others' ``seq`` follow on).
     """
     wanted = set(streams)
     info = rec.info
@@ -229,11 +233,17 @@ def recording_items(rec: mkv.MkvRecording, *, device: str, streams: Iterable[str
             yield Item("calibration", i, info.start_offset_us, 0, payload, f"{device}_{cam}")
     kinds = [k for k in ("color", "depth", "ir", "imu") if k in wanted and k in info.tracks]
     imu_seq = imu_seq_start
-    for f in rec.frames(kinds):
+    for f in rec.frames(kinds, imu_runs=imu_runs):
         if isinstance(f, ImuSample):
             yield Item("imu", imu_seq, f.acc_time_us, f.acc_time_us - info.start_offset_us,
                        _imu_payload(f), f"{device}_imu")
             imu_seq += 1
+            continue
+        if isinstance(f, ImuRun):
+            first_us = int(f.records["acc_timestamp_ns"][0]) // 1000
+            yield Item("imu", imu_seq, first_us, first_us - info.start_offset_us, f,
+                       f"{device}_imu")
+            imu_seq += len(f)
             continue
         seq = round(f.track_time_us / period) if period > 0 else 0
         if isinstance(f, ColorFrame):
