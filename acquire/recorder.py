@@ -539,6 +539,11 @@ class Recorder:
             except queue.Full:
                 r.status.queue_drops += 1
             return
+        self._put_for_writer(r, sample)
+
+    def _put_for_writer(self, r: _Reader, sample: Sample) -> None:
+        """Queue a sample, waiting for the writer as long as it runs (woken when the queue
+        is full); dropped only once the writer has ended."""
         while True:
             try:
                 r.queue.put(sample, timeout=0.5)
@@ -548,6 +553,25 @@ class Recorder:
                 if self._writer_done.is_set():
                     r.status.queue_drops += 1
                     return
+
+    def _hand_over_held(self, r: _Reader) -> None:
+        """Queue what a device released on stop: drivers that number values from arrival
+        times (:mod:`devices.derived_time`) hold the last ~1.5 s and hand it over when
+        stopped. The readers have stopped, so the writer is waited for on either time base:
+        a queue full for a moment (a loaded machine) loses nothing."""
+        try:
+            r.device.stop()
+        except Exception as err:  # a lost device: close() says what matters
+            log.debug("%s: stop failed: %s", r.device.name, err)
+            return
+        for _ in range(1_000_000):
+            try:
+                sample = r.device.read(0.0)
+            except Exception:  # nothing held (a closed device refuses to read)
+                return
+            if sample is None:
+                return
+            self._put_for_writer(r, sample)
 
     def _device_events(self, r: _Reader) -> None:
         dev = r.device
@@ -689,7 +713,7 @@ class Recorder:
             if r.thread is not None:
                 timebase.join(r.thread, 10)
         for r in reversed(self.readers):
-            _hand_over_held(r)  # issue 13: what a driver held back comes out on stop
+            self._hand_over_held(r)  # issue 13: what a driver held back comes out on stop
             try:
                 r.device.close()
             except Exception as err:
@@ -737,23 +761,3 @@ class Recorder:
                             for k, s in r.streams.items()},
             }
 
-
-def _hand_over_held(r: _Reader) -> None:
-    """Queue what a device released on stop: drivers that number values from arrival times
-    (:mod:`devices.derived_time`) hold the last ~1.5 s and hand it over when stopped."""
-    try:
-        r.device.stop()
-    except Exception as err:  # a lost device: close() says what matters
-        log.debug("%s: stop failed: %s", r.device.name, err)
-        return
-    for _ in range(1_000_000):
-        try:
-            sample = r.device.read(0.0)
-        except Exception:  # nothing held (a closed device refuses to read)
-            return
-        if sample is None:
-            return
-        try:
-            r.queue.put(sample, timeout=1.0)
-        except queue.Full:
-            r.status.queue_drops += 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 import hashlib
+import json
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -189,6 +190,58 @@ def test_a_stuck_participant_ends_the_simulation_with_an_error_naming_it(
     assert s.finalized
     assert [e["kind"] for e in s.events][-1] == "session_stop"
     assert run.virtual_s < 10.0  # it stopped, rather than run on to the 30 s
+
+
+class Holder(Device):
+    """A device that, like the laser's driver, holds its values and hands them all over
+    when stopped (more than the recorder's queue on virtual time holds)."""
+
+    plugin: ClassVar[str] = "holder"
+    needs_transport: ClassVar[bool] = False
+    default_url: ClassVar[str | None] = "sim://holder"
+    SCHEMA = json_schema("test.Tick", {"n": {"type": "integer"}})
+    HELD = 300
+
+    def _describe(self) -> list[StreamSpec]:
+        return [StreamSpec("tick", self.SCHEMA, 100.0)]
+
+    def _read_internal(self, timeout_s: float) -> Sequence[Sample]:
+        timebase.sleep(timeout_s)
+        return ()
+
+    def _stop(self) -> None:
+        now = timebase.now_ns()
+        self._pending.extend(Sample("tick", n, now, now, {"n": n}) for n in range(self.HELD))
+
+
+def test_values_handed_over_on_stop_wait_for_a_writer_that_stalls(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A writer that stops for more than a second of wall time while a driver hands over
+    what it held (a loaded machine) loses none of it: the hand-over waits for the writer."""
+    import time
+
+    from acquire.store import SessionWriter
+
+    write = SessionWriter.write
+    written = [0]
+
+    def stalling(self: SessionWriter, channel_id: int, data: Any, **kw: Any) -> None:
+        if channel_id == self.channel_id("/hold/tick"):
+            written[0] += 1
+            if written[0] == 100:
+                time.sleep(1.5)  # wall time, outside the virtual clock
+        write(self, channel_id, data, **kw)
+
+    monkeypatch.setattr(SessionWriter, "write", stalling)
+    rig = parse_rig("name: hold\ndevices:\n  - {name: sig, plugin: sim-signal, "
+                    "url: 'sim://sim-signal'}\n")
+    run = simulate(rig, out_dir=tmp_path, duration_s=0.5, devices=[Holder("hold")])
+    assert run.error is None and run.result.ok, run.result.failures
+    s = scan(run.result.path)
+    (tick,) = [x for x in s.streams if x.topic == "/hold/tick"]
+    assert written[0] == tick.count == Holder.HELD and tick.dropped == 0
+    summary = json.loads(s.metadata["session_summary"]["devices"])
+    assert next(d for d in summary if d["name"] == "hold")["queue_drops"] == 0
 
 
 def _simulate(rig_name: str, duration_s: float, tmp_path: Path) -> dict[str, Any]:
