@@ -37,7 +37,7 @@ from __future__ import annotations
 import queue
 import struct
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from io import BufferedWriter, RawIOBase
@@ -354,45 +354,6 @@ class ChunkedMcapWriter:
         if c.size > self._chunk_size:
             self._close_chunk(c is self._open[1])
         return n
-
-    def add_messages(self, channel_id: int, log_times: Sequence[int], datas: Sequence[bytes],
-                     publish_times: Sequence[int], first_sequence: int) -> int:
-        """Add messages of one channel, as :meth:`add_message` would one after another, the
-        sequences counting on from ``first_sequence`` (a u32, wrapping); return the length
-        of their data, bytes. For many small messages (an IMU's): a third of the cost."""
-        total = 0
-        counts = self._stats.channel_message_counts
-        pack, opcode, small_limit = _MESSAGE_HEAD.pack, Opcode.MESSAGE, _SMALL_BYTES
-        stored = channel_id in self._stored
-        for i, (log_time, data, publish_time) in enumerate(
-                zip(log_times, datas, publish_times, strict=True)):
-            sequence = (first_sequence + i) & 0xFFFFFFFF
-            n = len(data)
-            if n >= small_limit or type(data) is not bytes:
-                total += self.add_message(channel_id, log_time, data, publish_time, sequence)
-                continue
-            c = self._open[stored]
-            index = c.index.get(channel_id)
-            if index is None:
-                index = c.index[channel_id] = []
-            index.append((log_time, c.size))
-            c.small += pack(opcode, _MESSAGE_FIXED + n, channel_id, sequence, log_time,
-                            publish_time)
-            c.small += data
-            c.size += n + 31
-            if c.messages:
-                if log_time < c.start_ns:
-                    c.start_ns = log_time
-                elif log_time > c.end_ns:
-                    c.end_ns = log_time
-            else:
-                c.start_ns = c.end_ns = log_time
-            c.messages += 1
-            counts[channel_id] = counts.get(channel_id, 0) + 1
-            total += n
-            if c.size > self._chunk_size:
-                self._close_chunk(stored)
-        return total
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """Write a Metadata record (after the chunks closed so far, as mcap's writer does:

@@ -25,7 +25,7 @@ import functools
 import json
 import logging
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, NoReturn, Self
@@ -286,24 +286,6 @@ class SessionWriter:
         except OSError as err:
             self._guard_failed(err)
         self.messages_written += 1
-        self.bytes_written += n
-        if _monotonic_ns() - self._last_flush >= self._flush_interval_ns:
-            self.flush()
-
-    def write_many(self, channel_id: int, datas: Sequence[bytes], *,
-                   log_times_ns: Sequence[int], publish_times_ns: Sequence[int],
-                   first_sequence: int = 0) -> None:
-        """Write messages of one channel (bytes each; sequences ``first_sequence`` on), as
-        :meth:`write` does one by one at a third of its cost a message."""
-        if self.failed is not None:
-            raise StoreError(f"the session file stopped accepting data: {self.failed}")
-        try:
-            n = self._writer.add_messages(channel_id, log_times_ns, datas,
-                                          [max(0, t) for t in publish_times_ns],
-                                          first_sequence)
-        except OSError as err:
-            self._guard_failed(err)
-        self.messages_written += len(datas)
         self.bytes_written += n
         if _monotonic_ns() - self._last_flush >= self._flush_interval_ns:
             self.flush()

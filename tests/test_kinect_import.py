@@ -357,11 +357,11 @@ def test_an_imu_runs_json_is_each_samples_own(tmp_path: Path) -> None:
     offset = 1_598_887_236_000_000_000
     calls = []
 
-    def fallback(payload: dict[str, object], log_ns: int) -> bytes:
-        calls.append((payload, log_ns))
+    def fallback(payload: dict[str, object], log_ns: int, frame_id: str) -> bytes:
+        calls.append((payload, log_ns, frame_id))
         return b"fallback"
 
-    datas, logs, pubs = imu_run_json(run, offset, fallback)
+    datas, logs, pubs = imu_run_json(run, offset, fallback, "k_imu")
     for i, s in enumerate(run.samples()):
         payload = {"acc_time_us": s.acc_time_us, "gyro_time_us": s.gyro_time_us,
                    "acc_mps2": list(s.acc_mps2), "gyro_radps": list(s.gyro_radps),
@@ -371,34 +371,28 @@ def test_an_imu_runs_json_is_each_samples_own(tmp_path: Path) -> None:
             assert datas[i] == b"fallback" and imu_json(payload, logs[i]) is None
         else:
             assert datas[i] == imu_json(payload, logs[i])  # byte for byte
-    assert len(calls) == 1 and calls[0][1] == logs[7]
+    assert len(calls) == 1 and calls[0][1:] == (logs[7], "k_imu")
     assert calls[0][0]["acc_time_us"] == run.samples()[7].acc_time_us
 
 
-def test_write_many_writes_the_file_write_writes(tmp_path: Path) -> None:
-    from acquire.store import SessionWriter
-    from devices.base import StreamSpec
-    from devices.schemas import json_schema
-
-    spec = StreamSpec("v", json_schema("touchrig.T", {"v": {"type": "number"}}), 100.0)
-    datas = [b'{"v":%d}' % i for i in range(500)] + [b"x" * 20_000]  # a big one too
-    logs = [1000 + 10 * i for i in range(len(datas))]
-    pubs = [t - 3 for t in logs]
-    pubs[4] = -5  # written as 0 by both
-    for compression in ("none", "zstd"):
-        one, many = tmp_path / f"one-{compression}.mcap", tmp_path / f"many-{compression}.mcap"
-        with SessionWriter(one, chunk_size_bytes=3000, compression=compression) as w:
-            cid = w.add_stream("d", "x", spec)
-            for i, (d, t, p) in enumerate(zip(datas, logs, pubs, strict=True)):
-                w.write(cid, d, log_time_ns=t, publish_time_ns=p, sequence=2**32 - 3 + i)
-        with SessionWriter(many, chunk_size_bytes=3000, compression=compression) as w:
-            cid = w.add_stream("d", "x", spec)
-            w.write_many(cid, datas[:200], log_times_ns=logs[:200], publish_times_ns=pubs[:200],
-                         first_sequence=2**32 - 3)
-            w.write_many(cid, datas[200:], log_times_ns=logs[200:], publish_times_ns=pubs[200:],
-                         first_sequence=2**32 - 3 + 200)
-            assert w.messages_written == len(datas)
-        assert many.read_bytes() == one.read_bytes(), compression  # chunk for chunk
+def test_every_imu_sample_of_a_recording_is_one_message_in_order(tmp_path: Path) -> None:
+    """The IMU goes through the importer as runs of samples: each still becomes its own
+    message, with its own sequence, times and values, between the images as in the file."""
+    src = make_k4a_mkv(tmp_path / "imu.mkv", frames=5, layout="k4arecorder",
+                       calibration=json.dumps(made_up_json()).encode())
+    samples = list(open_recording(src).imu_samples())
+    res = import_recording(src, tmp_path / "imu.mcap")
+    got = list(read_messages(res.path, ["/kinect/imu"]))
+    assert res.counts["imu"] == len(got) == len(samples) > 100
+    for i, (m, s) in enumerate(zip(got, samples, strict=True)):
+        assert m.sequence == i and m.publish_time_ns == s.acc_time_us * 1000
+        assert m.log_time_ns == res.log_time_anchor_ns + \
+            (s.acc_time_us - open_recording(src).info.start_offset_us) * 1000
+        assert m.message["acc_mps2"] == list(s.acc_mps2)  # the same doubles
+        assert m.message["gyro_radps"] == list(s.gyro_radps)
+        assert m.message["gyro_time_us"] == s.gyro_time_us
+        assert m.message["timestamp"] == {"sec": m.log_time_ns // 10**9,
+                                          "nsec": m.log_time_ns % 10**9}
 
 
 _F32 = st.floats(width=32, allow_nan=False, allow_infinity=False)

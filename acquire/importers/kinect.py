@@ -26,9 +26,7 @@ the ``kinect/import`` metadata say what was skipped and where the file broke.
 
 from __future__ import annotations
 
-import contextlib
 import datetime as dt
-import gc
 import json
 import logging
 import math
@@ -154,9 +152,8 @@ def imu_json(payload: dict[str, Any], log_time_ns: int) -> bytes | None:
 
     Parsed, it is the message the generic encoder writes, value for value: the floats have
     17 significant digits, which give back the same double (``repr``'s shortest digits cost
-    twice as much). Seven times faster than the generic encoder, which is a third of an
-    import's CPU at the IMU's 1.6 kHz. None when a value is not finite (the generic encoder
-    is then used).
+    half as much again). About twice as fast as the generic encoder (4 against 9.5 us a
+    sample). None when a value is not finite (the generic encoder is then used).
     """
     acc, gyro = payload["acc_mps2"], payload["gyro_radps"]
     values = (*acc, *gyro)
@@ -168,14 +165,15 @@ def imu_json(payload: dict[str, Any], log_time_ns: int) -> bytes | None:
 
 
 def imu_run_json(run: ImuRun, log_offset_ns: int,
-                 fallback: Callable[[dict[str, Any], int], bytes]) -> tuple[
+                 fallback: Callable[[dict[str, Any], int, str], bytes],
+                 frame_id: str) -> tuple[
                      list[bytes], list[int], list[int]]:
     """The ``touchrig.KinectImu`` JSON of every sample of a run, with their ``log_time``
     (``log_offset_ns`` + accelerometer time) and ``publish_time`` (accelerometer time), ns.
 
-    The same bytes as :func:`imu_json` of each sample, formatted in one operation: a third
-    of the cost. A sample with a value that is not finite is encoded by ``fallback``
-    (payload, log_time ns).
+    The same bytes as :func:`imu_json` of each sample, formatted in one operation (3.2
+    against 4 us a sample). A sample with a value that is not finite is encoded by
+    ``fallback`` (payload, log_time ns, frame id).
     """
     r = run.records
     acc_us, gyro_us = run.acc_time_us, run.gyro_time_us
@@ -193,7 +191,7 @@ def imu_run_json(run: ImuRun, log_offset_ns: int,
     for i in np.flatnonzero(bad).tolist():
         datas[i] = fallback({"acc_time_us": acc_l[i], "gyro_time_us": gyro_l[i],
                              "acc_mps2": acc[i], "gyro_radps": gyro[i],
-                             "temperature_c": None}, log_l[i])
+                             "temperature_c": None}, log_l[i], frame_id)
     return datas, log_l, publish.tolist()
 
 
@@ -218,19 +216,6 @@ def with_data_field(msg: Any, data: Any) -> tuple[bytes, memoryview]:
     view = memoryview(data).cast("B")
     number = msg.DESCRIPTOR.fields_by_name["data"].number
     return (msg.SerializeToString() + _varint(number << 3 | 2) + _varint(view.nbytes), view)
-
-
-@contextlib.contextmanager
-def _collector_paused() -> Iterator[None]:
-    """The cyclic garbage collector off meanwhile: the messages' tuples make no cycles, yet
-    their numbers set it off every few hundred (1 % of an import's CPU)."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
 
 
 def _encoders(specs: list[StreamSpec]) -> dict[str, Callable[[Any, int, str], Any]]:
@@ -271,15 +256,10 @@ def _encoded(rec: MkvRecording, specs: list[StreamSpec], device: str, streams: l
     one's sequence) in file order: one message each, or a run of IMU samples;
     ``log_time`` is ``log_offset_ns`` + device time."""
     encoders = _encoders(specs)
-    imu_schema = next((s.schema for s in specs if s.name == "imu"), None)
-
-    def fallback(payload: dict[str, Any], log_ns: int) -> bytes:
-        assert imu_schema is not None
-        return imu_schema.encode(payload, log_ns, f"{device}_imu")
-
     for item in recording_items(rec, device=device, streams=streams, imu_runs=True):
         if type(item.payload) is ImuRun:
-            datas, logs, pubs = imu_run_json(item.payload, log_offset_ns, fallback)
+            datas, logs, pubs = imu_run_json(item.payload, log_offset_ns, encoders["imu"],
+                                             item.frame_id)
             yield item.stream, datas, logs, pubs, item.seq
             continue
         log_ns = log_offset_ns + item.device_time_us * 1000
@@ -380,18 +360,16 @@ def import_recording(mkv_path: str | Path, out_path: str | Path, *, device: str 
         w.add_metadata("kinect/calibration", {
             k: json.dumps(v) for k, v in rec.calibration().summary().items()})
         ids = {s.name: w.add_stream(device, PLUGIN, s) for s in specs}
-        write, write_many = w.write, w.write_many
-        with _collector_paused():
-            for stream, datas, logs, pubs, seq in _encoded(
-                    rec, specs, device, wanted, anchor_ns - start_us * 1000):
-                if len(datas) == 1:
-                    write(ids[stream], datas[0], log_time_ns=logs[0],
-                          publish_time_ns=pubs[0], sequence=seq)
-                else:
-                    write_many(ids[stream], datas, log_times_ns=logs, publish_times_ns=pubs,
-                               first_sequence=seq)
-                counts[stream] += len(datas)
-                n += len(datas)
+        write = w.write
+        for stream, datas, logs, pubs, seq in _encoded(rec, specs, device, wanted,
+                                                       anchor_ns - start_us * 1000):
+            cid = ids[stream]
+            for i, (data, log_ns, publish_ns) in enumerate(zip(datas, logs, pubs,
+                                                               strict=True)):
+                write(cid, data, log_time_ns=log_ns, publish_time_ns=publish_ns,
+                      sequence=seq + i)
+            counts[stream] += len(datas)
+            n += len(datas)
         report = rec.report
         w.add_metadata("kinect/import", {**report.as_metadata(),
                                          "keep_damaged": str(keep_damaged).lower(),

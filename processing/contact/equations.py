@@ -317,12 +317,9 @@ def smoothed_velocity(mcp_mm: np.ndarray, t_s: np.ndarray,
 
     Parameters
     ----------
-    mcp_mm
-        (N, 3) middle MCP joint per camera frame, mm (NaN rows where the hand was not found).
-    t_s
-        (N,) frame times, s, increasing.
-    vertical, camera_y
-        As :func:`paper_velocity`.
+    mcp_mm, t_s, vertical, camera_y
+        As :func:`paper_velocity` (positions in mm, NaN where the hand was not found; times
+        in s).
     window, order
         Savitzky-Golay window (odd, frames) and polynomial order.
 
